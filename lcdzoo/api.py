@@ -1,0 +1,200 @@
+"""The contracts between lcdzoo's core and its plugins (DESIGN §3).
+
+A plugin provides one or more of four kinds of *part*:
+
+- :class:`Descriptor` turns images into one vector per image, either dense (``float32``,
+  L2-normalised, shape ``(n, d)``) or bag-of-words (a ``scipy.sparse.csr_matrix`` of shape
+  ``(n, vocabulary_size)``);
+- :class:`Index` stores vectors in insertion order and searches the past only (``max_id``);
+- :class:`Sequence` (a dataset) yields frames lazily with timestamps and poses or an explicit
+  ground truth;
+- :class:`Filter` accepts or rejects retrieved candidates after the search.
+
+Each part is configured by a dataclass derived from :class:`PartConfig`; its fields are what the
+user can set on the command line (``descriptor.size=[64,32]``).
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+#: Output/input kinds. A descriptor *produces* one, an index *accepts* one.
+DENSE = "dense"
+BOW = "bow"
+VECTOR_KINDS = (DENSE, BOW)
+
+
+@dataclass
+class PartConfig:
+    """Base of every part's configuration dataclass.
+
+    ``name`` is the registered name of the part that the node configures; the registry fills it in
+    when it stores the dataclass in Hydra's ConfigStore, and YAML presets inherit it.
+    """
+
+    name: str = ""
+
+
+@dataclass
+class DatasetConfig(PartConfig):
+    """Base of dataset configurations; ``label`` names a preset in results (``nordland``)."""
+
+    label: str = ""
+
+
+class Descriptor(abc.ABC):
+    """Turns a batch of images into descriptors, one row per image.
+
+    Subclasses set :attr:`produces` to :data:`DENSE` or :data:`BOW`. ``encode`` receives decoded
+    images (``uint8``, ``(H, W)`` grey or ``(H, W, 3)`` RGB) so that decoding is timed apart.
+    """
+
+    produces: ClassVar[str] = DENSE
+
+    def fit(self, training: Sequence) -> None:  # noqa: B027 - optional hook
+        """Fit vocabularies, cluster centres or PCA on a training split; a no-op by default."""
+
+    @property
+    def needs_fit(self) -> bool:
+        """Whether :meth:`fit` must run before :meth:`encode`."""
+        return False
+
+    @abc.abstractmethod
+    def encode(self, images: list[np.ndarray]) -> Any:
+        """Return ``(len(images), d)`` float32 rows (dense) or a CSR matrix (bag-of-words)."""
+
+    def info(self) -> dict[str, Any]:
+        """Facts recorded in the results: device, dtype, input size, weights, what it was fitted on."""
+        return {}
+
+
+class Index(abc.ABC):
+    """Stores descriptors in insertion order (ids 0, 1, ...) and searches only ids below ``max_id``.
+
+    Subclasses set :attr:`accepts`. ``search`` returns ``(scores, ids)`` of shape
+    ``(n_queries, k)``, higher score is more similar, best first, padded with id ``-1`` (and score
+    ``-inf``) when fewer than ``k`` ids below ``max_id`` exist. The exclusion must be applied
+    *inside* the search so that the ``k`` slots are never spent on recent frames.
+    """
+
+    accepts: ClassVar[str] = DENSE
+
+    def train(self, vectors: Any) -> None:  # noqa: B027 - optional hook
+        """Train quantisers (IVF, PQ) on vectors from a training split; a no-op by default."""
+
+    @property
+    def needs_training(self) -> bool:
+        """Whether :meth:`train` must run before :meth:`add`."""
+        return False
+
+    @abc.abstractmethod
+    def add(self, vectors: Any) -> None:
+        """Append vectors; their ids continue the insertion order."""
+
+    @abc.abstractmethod
+    def search(self, queries: Any, k: int, max_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Top-``k`` among ids ``[0, max_id)`` for each query row."""
+
+    def search_causal(
+        self, queries: Any, k: int, max_ids: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Search each query row ``i`` among ids ``[0, max_ids[i])`` (batch evaluation).
+
+        The default loops over :meth:`search`, so it returns exactly what the stream returns; an
+        index may override it with a faster exact computation.
+        """
+        n = len(max_ids)
+        scores = np.full((n, k), -np.inf, dtype=np.float32)
+        ids = np.full((n, k), -1, dtype=np.int64)
+        for i in range(n):
+            if max_ids[i] > 0:
+                row_scores, row_ids = self.search(queries[i : i + 1], k, int(max_ids[i]))
+                scores[i], ids[i] = row_scores[0], row_ids[0]
+        return scores, ids
+
+    @abc.abstractmethod
+    def __len__(self) -> int:
+        """Number of vectors added."""
+
+    def memory_bytes(self) -> int:
+        """Bytes the index holds for its vectors and structures (reported, not enforced)."""
+        return 0
+
+    def info(self) -> dict[str, Any]:
+        """Facts recorded in the results (factory string, search parameters, training data)."""
+        return {}
+
+
+@dataclass
+class GroundTruthPairs:
+    """Explicit loop-closure ground truth: frame ``match`` revisits frame ``query`` (``match < query``).
+
+    Datasets without poses provide this (a loop-closure matrix, or frame alignment between
+    traverses); the exclusion window is still applied by the core.
+    """
+
+    query: np.ndarray
+    match: np.ndarray
+
+
+class Sequence(abc.ABC):
+    """A dataset sequence: frames in order, loaded lazily, with poses or an explicit ground truth."""
+
+    #: Human-readable name used in results (``nordland``, ``kitti/00``).
+    name: str = "sequence"
+
+    @abc.abstractmethod
+    def __len__(self) -> int:
+        """Number of frames."""
+
+    @abc.abstractmethod
+    def load(self, index: int) -> np.ndarray:
+        """Decode frame ``index`` to ``uint8`` ``(H, W)`` or ``(H, W, 3)``; raise DatasetError naming it."""
+
+    def frame_label(self, index: int) -> str:
+        """Where frame ``index`` comes from (a file path), for error messages."""
+        return f"frame {index}"
+
+    @property
+    def timestamps(self) -> np.ndarray | None:
+        """Seconds per frame (non-decreasing), or None."""
+        return None
+
+    @property
+    def poses(self) -> np.ndarray | None:
+        """``(n, 4, 4)`` camera-to-world poses (KITTI convention: x right, y down, z forward), or None."""
+        return None
+
+    def ground_truth_pairs(self) -> GroundTruthPairs | None:
+        """An explicit ground truth for datasets without poses; None when poses define it."""
+        return None
+
+    def training_split(self) -> Sequence | None:
+        """Frames that descriptors and indexes may be fitted on (not the evaluated frames), or None."""
+        return None
+
+    def info(self) -> dict[str, Any]:
+        """Facts recorded in the results (root folder, sequence, resolution)."""
+        return {}
+
+
+@dataclass
+class Candidates:
+    """Retrieved candidates of a set of queries, best first (``-1`` pads missing slots)."""
+
+    query: np.ndarray  # (n_queries,) frame index of each query
+    ids: np.ndarray  # (n_queries, k) frame index of each candidate, -1 for none
+    scores: np.ndarray  # (n_queries, k) float32, -inf for none
+    accepted: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+
+
+class Filter(abc.ABC):
+    """Accepts or rejects retrieved candidates after the search (temporal or geometric checks)."""
+
+    @abc.abstractmethod
+    def apply(self, candidates: Candidates, sequence: Sequence) -> np.ndarray:
+        """Return a boolean ``(n_queries, k)`` mask of the candidates that pass."""

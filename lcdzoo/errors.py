@@ -1,0 +1,40 @@
+"""Errors a user can act on.
+
+Every error lcdzoo raises for a user mistake derives from :class:`LcdzooError`; the command line
+prints its message (which names the file, line, frame or value and says what to do) without a
+traceback and exits with status 2.
+"""
+
+from __future__ import annotations
+
+
+class LcdzooError(Exception):
+    """A mistake in the user's input, configuration or plugins, with a message that says what to do."""
+
+
+class ConfigError(LcdzooError):
+    """A configuration value is out of range or inconsistent."""
+
+
+class UnknownPartError(ConfigError):
+    """A descriptor, index, dataset or filter name that no installed plugin registered."""
+
+
+class DuplicatePartError(LcdzooError):
+    """Two plugins registered the same name for the same kind of part."""
+
+
+class IncompatibleError(ConfigError):
+    """A descriptor and an index that cannot work together (a bag-of-words descriptor with a dense index, say)."""
+
+
+class DatasetError(LcdzooError):
+    """A dataset file is missing, unreadable or malformed."""
+
+
+class PluginOutputError(LcdzooError):
+    """A plugin returned data of the wrong shape, dtype or with NaN values."""
+
+
+class PluginError(LcdzooError):
+    """A plugin could not be loaded or registered itself wrongly."""

@@ -1,0 +1,41 @@
+"""Hook specifications: one hook per kind of part, each receiving a typed registrar (tox style).
+
+A plugin module implements any of these with ``@lcdzoo.hookimpl`` and is announced through the
+``lcdzoo`` entry-point group in its package metadata::
+
+    [project.entry-points.lcdzoo]
+    myplugin = "my_package.plugin"
+
+Registration must import nothing heavy: pass factories as ``"module:attr"`` strings.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import pluggy
+
+if TYPE_CHECKING:
+    from lcdzoo.registry import Registrar
+
+hookspec = pluggy.HookspecMarker("lcdzoo")
+
+
+@hookspec
+def lcdzoo_register_descriptors(registry: Registrar) -> None:
+    """Register descriptors: ``registry.add(name, factory, config=Cfg, produces="dense"|"bow")``."""
+
+
+@hookspec
+def lcdzoo_register_indexes(registry: Registrar) -> None:
+    """Register indexes: ``registry.add(name, factory, config=Cfg, accepts="dense"|"bow")``."""
+
+
+@hookspec
+def lcdzoo_register_datasets(registry: Registrar) -> None:
+    """Register datasets: ``registry.add(name, factory, config=Cfg)``; the factory returns a Sequence."""
+
+
+@hookspec
+def lcdzoo_register_filters(registry: Registrar) -> None:
+    """Register filters: ``registry.add(name, factory, config=Cfg)``; the factory returns a Filter."""

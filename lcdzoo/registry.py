@@ -1,0 +1,289 @@
+"""The plugin registry: discovers parts through the ``lcdzoo`` entry points and builds them lazily.
+
+Every call of :func:`build_registry` makes a fresh :class:`pluggy.PluginManager` (no module-global
+mutable state), loads the entry points, and calls each hook implementation with a
+:class:`Registrar` bound to the package that provides it, so every part knows its provider.
+Registering imports nothing heavy: a factory may be a ``"module:attr"`` string, imported only when
+the part is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+import importlib.metadata as metadata
+import re
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import pluggy
+
+from lcdzoo import hookspecs
+from lcdzoo.api import BOW, DENSE, VECTOR_KINDS, PartConfig
+from lcdzoo.errors import (
+    ConfigError,
+    DuplicatePartError,
+    IncompatibleError,
+    PluginError,
+    UnknownPartError,
+)
+
+ENTRY_POINT_GROUP = "lcdzoo"
+
+#: kind of part -> the hook that registers it
+KINDS: dict[str, str] = {
+    "descriptor": "lcdzoo_register_descriptors",
+    "index": "lcdzoo_register_indexes",
+    "dataset": "lcdzoo_register_datasets",
+    "filter": "lcdzoo_register_filters",
+}
+
+_NAME = re.compile(r"^[a-z0-9_]+$")
+_VECTOR_WORDS = {DENSE: "dense vectors", BOW: "bag-of-words vectors"}
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    """One registered part: its name, lazy factory, config schema, and who provides it."""
+
+    kind: str
+    name: str
+    factory: Callable[..., Any] | str
+    config: type[PartConfig]
+    vectors: str | None  # what a descriptor produces / an index accepts; None for others
+    provider: str
+    provider_version: str
+    summary: str = ""
+
+    def resolve_factory(self) -> Callable[..., Any]:
+        """Import the factory if it was given as ``"module:attr"``."""
+        if callable(self.factory):
+            return self.factory
+        module_name, _, attr = self.factory.partition(":")
+        try:
+            obj: Any = importlib.import_module(module_name)
+            for part in attr.split("."):
+                obj = getattr(obj, part)
+        except (ImportError, AttributeError) as exc:
+            raise PluginError(
+                f"{self.kind} '{self.name}' from package '{self.provider}' names the factory "
+                f"'{self.factory}', which cannot be imported ({exc}). Reinstall '{self.provider}' "
+                "or report it to its authors."
+            ) from exc
+        return obj
+
+    def make_config(self, values: Any = None) -> PartConfig:
+        """Validate ``values`` (a mapping or DictConfig) against the part's config dataclass."""
+        from omegaconf import OmegaConf
+        from omegaconf.errors import OmegaConfBaseException
+
+        try:
+            node = OmegaConf.structured(self.config)
+            if values is not None:
+                node = OmegaConf.merge(node, values)
+            node.name = self.name
+            return OmegaConf.to_object(node)  # type: ignore[return-value]
+        except OmegaConfBaseException as exc:
+            fields = ", ".join(f.name for f in dataclasses.fields(self.config))
+            raise ConfigError(
+                f"invalid configuration for {self.kind} '{self.name}': {exc}. "
+                f"Its fields are: {fields} (see `python -m lcdzoo.plugins`)."
+            ) from None
+
+    def create(self, values: Any = None, **kwargs: Any) -> Any:
+        """Build the part from its configuration."""
+        return self.resolve_factory()(self.make_config(values), **kwargs)
+
+    def config_fields(self) -> list[tuple[str, str, Any]]:
+        """(field, type, default) of the config dataclass, without the ``name`` field."""
+        rows = []
+        for f in dataclasses.fields(self.config):
+            if f.name in ("name",):
+                continue
+            if f.default is not dataclasses.MISSING:
+                default = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                default = f.default_factory()
+            else:
+                default = "???"
+            type_name = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+            rows.append((f.name, type_name, default))
+        return rows
+
+
+class Registrar:
+    """What a hook implementation receives: ``registry.add(...)`` registers one part of one kind."""
+
+    def __init__(self, kind: str, provider: str, version: str, sink: dict[str, PartSpec]):
+        self.kind = kind
+        self._provider = provider
+        self._version = version
+        self._sink = sink
+
+    def add(
+        self,
+        name: str,
+        factory: Callable[..., Any] | str,
+        *,
+        config: type[PartConfig] = PartConfig,
+        produces: str | None = None,
+        accepts: str | None = None,
+        summary: str = "",
+    ) -> None:
+        """Register a part.
+
+        ``factory(config, **kwargs)`` builds it; ``config`` is a dataclass derived from
+        :class:`lcdzoo.api.PartConfig`. Descriptors say what they ``produces`` and indexes what
+        they ``accepts`` (``"dense"`` or ``"bow"``).
+        """
+        where = f"{self.kind} '{name}' registered by package '{self._provider}'"
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise PluginError(f"{where}: names must match [a-z0-9_]+.")
+        if not (isinstance(factory, str) and ":" in factory) and not callable(factory):
+            raise PluginError(f"{where}: the factory must be a callable or a 'module:attr' string.")
+        if not (isinstance(config, type) and dataclasses.is_dataclass(config) and issubclass(config, PartConfig)):
+            raise PluginError(f"{where}: config must be a dataclass derived from lcdzoo.api.PartConfig.")
+        vectors = {"descriptor": produces, "index": accepts}.get(self.kind)
+        if self.kind in ("descriptor", "index"):
+            if vectors not in VECTOR_KINDS:
+                word = "produces" if self.kind == "descriptor" else "accepts"
+                raise PluginError(f"{where}: pass {word}='dense' or {word}='bow'.")
+        if name in self._sink:
+            other = self._sink[name]
+            raise DuplicatePartError(
+                f"two plugins register the {self.kind} '{name}': package '{other.provider}' "
+                f"({other.provider_version}) and package '{self._provider}' ({self._version}). "
+                "Uninstall one of them, or ask one provider to rename its part."
+            )
+        self._sink[name] = PartSpec(
+            kind=self.kind,
+            name=name,
+            factory=factory,
+            config=config,
+            vectors=vectors,
+            provider=self._provider,
+            provider_version=self._version,
+            summary=summary,
+        )
+
+
+class Registry:
+    """Every part that the installed plugins registered, by kind and name."""
+
+    def __init__(self, parts: dict[str, dict[str, PartSpec]]):
+        self._parts = parts
+
+    def names(self, kind: str) -> list[str]:
+        """Sorted names of the registered parts of ``kind``."""
+        return sorted(self._parts[kind])
+
+    def specs(self, kind: str) -> list[PartSpec]:
+        """Registered parts of ``kind``, sorted by name."""
+        return [self._parts[kind][n] for n in self.names(kind)]
+
+    def get(self, kind: str, name: str) -> PartSpec:
+        """The part ``name`` of ``kind``; an unknown name lists the known ones and suggests one."""
+        if kind not in self._parts:
+            raise UnknownPartError(f"unknown kind of part '{kind}'; kinds are {', '.join(KINDS)}.")
+        try:
+            return self._parts[kind][name]
+        except KeyError:
+            available = self.names(kind)
+            close = difflib.get_close_matches(str(name), available, n=1)
+            hint = f" Did you mean '{close[0]}'?" if close else ""
+            raise UnknownPartError(
+                f"unknown {kind} '{name}'.{hint} Available: {', '.join(available) or 'none'}. "
+                "Plugins add more (`python -m lcdzoo.plugins` lists what is installed)."
+            ) from None
+
+    def check_compatible(self, descriptor: str, index: str) -> None:
+        """Fail before any work when the descriptor's vectors are not what the index accepts."""
+        d, i = self.get("descriptor", descriptor), self.get("index", index)
+        if d.vectors == i.vectors:
+            return
+        indexes = [s.name for s in self.specs("index") if s.vectors == d.vectors]
+        descriptors = [s.name for s in self.specs("descriptor") if s.vectors == i.vectors]
+        raise IncompatibleError(
+            f"descriptor '{d.name}' produces {_VECTOR_WORDS[d.vectors]} but index '{i.name}' "
+            f"accepts {_VECTOR_WORDS[i.vectors]}. With descriptor '{d.name}' use index "
+            f"{' or '.join(repr(n) for n in indexes) or '(none installed)'}; index '{i.name}' works "
+            f"with descriptor {' or '.join(repr(n) for n in descriptors) or '(none installed)'}."
+        )
+
+    def store_configs(self, config_store: Any) -> None:
+        """Put every part's config dataclass into Hydra's ConfigStore under its group."""
+        from omegaconf import OmegaConf
+
+        for kind in KINDS:
+            for spec in self.specs(kind):
+                node = OmegaConf.structured(spec.config)
+                node.name = spec.name
+                config_store.store(group=kind, name=spec.name, node=node, provider=spec.provider)
+
+
+def _distribution_of(module_name: str) -> tuple[str, str]:
+    """(distribution name, version) that ships a top-level module, or the module name itself."""
+    top = module_name.split(".")[0]
+    for dist_name in metadata.packages_distributions().get(top, []):
+        try:
+            return dist_name, metadata.version(dist_name)
+        except metadata.PackageNotFoundError:
+            continue
+    return top, "unknown"
+
+
+def _entry_points() -> list[tuple[metadata.EntryPoint, str, str]]:
+    """The ``lcdzoo`` entry points with their distribution, each once (editable installs repeat)."""
+    seen: set[tuple[str, str]] = set()
+    found = []
+    for dist in metadata.distributions():
+        for ep in dist.entry_points:
+            if ep.group != ENTRY_POINT_GROUP or (ep.name, ep.value) in seen:
+                continue
+            seen.add((ep.name, ep.value))
+            found.append((ep, dist.metadata["Name"], dist.version))
+    return sorted(found, key=lambda row: row[0].name)
+
+
+def build_registry(*, entry_points: bool = True, plugins: Iterable[Any] = ()) -> Registry:
+    """Discover plugins and collect their parts into a new :class:`Registry`.
+
+    ``entry_points=False`` skips installed packages (tests); ``plugins`` adds plugin objects
+    (modules or instances with ``@lcdzoo.hookimpl`` methods) directly.
+    """
+    pm = pluggy.PluginManager("lcdzoo")
+    pm.add_hookspecs(hookspecs)
+    provider_of: dict[str, tuple[str, str]] = {}
+    if entry_points:
+        for ep, dist_name, version in _entry_points():
+            try:
+                plugin = ep.load()
+            except Exception as exc:  # a broken third-party package must not hide the others' names
+                raise PluginError(
+                    f"the lcdzoo plugin '{ep.name}' ({ep.value}) of package '{dist_name}' failed to "
+                    f"load: {type(exc).__name__}: {exc}. Fix or uninstall '{dist_name}'."
+                ) from exc
+            if pm.is_registered(plugin):
+                continue
+            pm.register(plugin, name=ep.name)
+            provider_of[ep.name] = (dist_name, version)
+    for plugin in plugins:
+        name = pm.register(plugin)
+        if name is not None:
+            provider_of[name] = _distribution_of(getattr(plugin, "__module__", None) or getattr(plugin, "__name__", name))
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        raise PluginError(
+            f"plugin '{exc.plugin}' implements a hook that lcdzoo does not define ({exc}). "
+            f"The hooks are: {', '.join(KINDS.values())}."
+        ) from None
+    parts: dict[str, dict[str, PartSpec]] = {kind: {} for kind in KINDS}
+    for kind, hook_name in KINDS.items():
+        impls = getattr(pm.hook, hook_name).get_hookimpls()
+        for impl in sorted(impls, key=lambda i: i.plugin_name):
+            provider, version = provider_of.get(impl.plugin_name, (impl.plugin_name, "unknown"))
+            impl.function(Registrar(kind, provider, version, parts[kind]))
+    return Registry(parts)

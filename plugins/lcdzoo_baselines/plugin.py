@@ -1,0 +1,19 @@
+"""Entry point of the baselines: registers the ``thumbnail`` descriptor (imports nothing heavy)."""
+
+from __future__ import annotations
+
+import lcdzoo
+from lcdzoo.api import DENSE
+
+
+@lcdzoo.hookimpl
+def lcdzoo_register_descriptors(registry):
+    from lcdzoo_baselines.thumbnail import ThumbnailConfig
+
+    registry.add(
+        "thumbnail",
+        "lcdzoo_baselines.thumbnail:Thumbnail",
+        config=ThumbnailConfig,
+        produces=DENSE,
+        summary="downsampled, patch-normalised grey image (SeqSLAM)",
+    )

@@ -1,0 +1,1 @@
+"""Dataset loaders: KITTI odometry, image folders with poses or a loop matrix, multi-traverse sequences."""
