@@ -7,4 +7,23 @@ import lcdzoo
 
 @lcdzoo.hookimpl
 def lcdzoo_register_datasets(registry):
-    pass
+    from lcdzoo_datasets.sequences import FolderConfig, KittiConfig, TraversesConfig
+
+    registry.add(
+        "kitti",
+        "lcdzoo_datasets.sequences:kitti",
+        config=KittiConfig,
+        summary="KITTI odometry layout: sequences/NN/image_0, times.txt, poses/NN.txt",
+    )
+    registry.add(
+        "folder",
+        "lcdzoo_datasets.sequences:folder",
+        config=FolderConfig,
+        summary="a folder of images with a poses file (kitti|tum) or a loop matrix / loop pairs",
+    )
+    registry.add(
+        "traverses",
+        "lcdzoo_datasets.sequences:traverses",
+        config=TraversesConfig,
+        summary="folders played one after another, ground truth by frame alignment (+-tolerance)",
+    )

@@ -1,0 +1,19 @@
+# The main job: `python -m lcdzoo descriptor=... index=... dataset=...`.
+# Every field below, and every field of the chosen parts, can be overridden on the command line
+# (`eval.top_k=[1,5]`, `descriptor.size=[32,16]`); `-m descriptor=a,b` sweeps with Hydra's multirun.
+defaults:
+  - descriptor: thumbnail   # thumbnail | netvlad | dbow | ... (`python -m lcdzoo.plugins`)
+  - index: faiss_flat       # faiss_flat | inverted_file | ...
+  - dataset: nordland       # nordland | gardens_point | kitti | folder | traverses
+  - eval: default           # the paper's protocol: 1.5 m, 0.3 rad, last 100 frames excluded
+  - filter: none            # post-retrieval filter (none by default)
+  - _self_
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d_%H-%M-%S}_${descriptor.name}_${index.name}_${lcdzoo_or:${dataset.label},${dataset.name}}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${descriptor.name}_${index.name}_${lcdzoo_or:${dataset.label},${dataset.name}}
+  job:
+    chdir: false

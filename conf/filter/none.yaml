@@ -1,0 +1,2 @@
+# No post-retrieval filter: every retrieved candidate is judged.
+name: none

@@ -1,0 +1,42 @@
+"""The main command: ``python -m lcdzoo descriptor=NAME index=NAME dataset=NAME [overrides]``.
+
+Plugins are discovered and their config schemas stored in Hydra's ConfigStore here, when the
+command starts (never at import). User mistakes print one clear line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from lcdzoo.errors import LcdzooError
+
+
+def _fail(exc: Exception) -> None:
+    print(f"lcdzoo: error: {exc}", file=sys.stderr)
+    sys.exit(2)
+
+
+def main() -> None:
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+
+    from lcdzoo.config import CONF_DIR, check_overrides, setup_hydra
+    from lcdzoo.experiment import run_experiment
+    from lcdzoo.registry import build_registry
+
+    try:
+        registry = build_registry()
+        setup_hydra(registry)
+        check_overrides([a for a in sys.argv[1:] if not a.startswith("-")], registry)
+    except LcdzooError as exc:
+        _fail(exc)
+
+    @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
+    def app(cfg) -> None:
+        try:
+            run_experiment(cfg, registry, Path(HydraConfig.get().runtime.output_dir))
+        except LcdzooError as exc:
+            _fail(exc)
+
+    app()

@@ -1,0 +1,246 @@
+"""The causal stream (DESIGN §1): for every keyframe t, encode t, search frames ``[0, t - exclusion)``
+with the exclusion *inside* the search, then add t. Decoding, encoding and retrieval are timed apart.
+
+Batch mode encodes in batches, adds everything, then asks the index for each query's top-K among
+the same prefix it would have seen in the stream (``Index.search_causal``), so it returns exactly
+the stream's candidates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lcdzoo import groundtruth
+from lcdzoo.api import BOW, DENSE, Candidates, Sequence
+from lcdzoo.config import EvalConfig
+from lcdzoo.errors import ConfigError, DatasetError, LcdzooError, PluginOutputError
+from lcdzoo.groundtruth import GroundTruth
+from lcdzoo.registry import PartSpec
+
+
+@dataclass
+class StreamResult:
+    """What a run produced, before metrics: candidates, per-frame timings and the parts' facts."""
+
+    keyframes: np.ndarray  # frame index of every keyframe
+    candidates: Candidates
+    decode_ms: np.ndarray  # per keyframe
+    encode_ms: np.ndarray  # per keyframe
+    retrieve_ms: np.ndarray  # per keyframe, NaN where the keyframe was not a query
+    vectors: Any = None  # all descriptors (dense array or CSR), kept for exact-recall checks
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def check_descriptor_output(out: Any, n: int, spec: PartSpec, where: str, dim: int | None) -> int:
+    """The runner checks every descriptor output: type, shape, dtype, finiteness; names the plugin."""
+    who = f"descriptor '{spec.name}' (package '{spec.provider}')"
+    if spec.vectors == DENSE:
+        if not isinstance(out, np.ndarray):
+            raise PluginOutputError(f"{who} returned {type(out).__name__} for {where}; dense descriptors return a numpy array")
+        if out.ndim != 2 or out.shape[0] != n:
+            raise PluginOutputError(f"{who} returned shape {out.shape} for {where}; expected ({n}, d)")
+        if out.dtype != np.float32:
+            raise PluginOutputError(f"{who} returned dtype {out.dtype} for {where}; expected float32")
+        data = out
+    else:
+        import scipy.sparse as sp
+
+        if not sp.issparse(out) or out.shape[0] != n:
+            raise PluginOutputError(
+                f"{who} returned {type(out).__name__} {getattr(out, 'shape', '')} for {where}; "
+                f"bag-of-words descriptors return a scipy.sparse CSR matrix with {n} rows"
+            )
+        if out.dtype != np.float32:
+            raise PluginOutputError(f"{who} returned dtype {out.dtype} for {where}; expected float32")
+        data = out.data
+    if dim is not None and out.shape[1] != dim:
+        raise PluginOutputError(f"{who} returned dimension {out.shape[1]} for {where}; earlier frames had {dim}")
+    if not np.all(np.isfinite(data)):
+        raise PluginOutputError(f"{who} returned NaN or infinite values for {where}")
+    return int(out.shape[1])
+
+
+def check_search_output(scores: Any, ids: Any, n: int, k: int, max_id: int, spec: PartSpec, where: str) -> None:
+    """An index must return (n, k) arrays, only ids below max_id, best first."""
+    who = f"index '{spec.name}' (package '{spec.provider}')"
+    scores, ids = np.asarray(scores), np.asarray(ids)
+    if scores.shape != (n, k) or ids.shape != (n, k):
+        raise PluginOutputError(f"{who} returned shapes {scores.shape}/{ids.shape} for {where}; expected ({n}, {k})")
+    if np.any(ids >= max_id) or np.any(ids < -1):
+        raise PluginOutputError(f"{who} returned an id outside [0, {max_id}) for {where}: the exclusion was not applied")
+    if np.any(np.isnan(scores)):
+        raise PluginOutputError(f"{who} returned NaN scores for {where}")
+
+
+def _stack(parts: list[Any], kind: str) -> Any:
+    if kind == BOW:
+        import scipy.sparse as sp
+
+        return sp.vstack(parts, format="csr")
+    return np.concatenate(parts, axis=0)
+
+
+def _rows(vectors: Any, start: int, stop: int) -> Any:
+    return vectors[start:stop]
+
+
+class Stream:
+    """Runs one descriptor and index over the keyframes of a sequence."""
+
+    def __init__(self, sequence: Sequence, descriptor: Any, index: Any, dspec: PartSpec, ispec: PartSpec, ev: EvalConfig):
+        self.sequence, self.descriptor, self.index = sequence, descriptor, index
+        self.dspec, self.ispec, self.ev = dspec, ispec, ev
+        self.k = max(int(k) for k in ev.top_k)
+        self._dim: int | None = None
+
+    def _load(self, frame: int) -> np.ndarray:
+        try:
+            image = self.sequence.load(int(frame))
+        except LcdzooError:
+            raise
+        except Exception as exc:
+            raise DatasetError(f"cannot load {self.sequence.frame_label(int(frame))}: {exc}") from exc
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise DatasetError(
+                f"dataset '{self.sequence.name}' gave {type(image).__name__} "
+                f"{getattr(image, 'dtype', '')} {getattr(image, 'shape', '')} for "
+                f"{self.sequence.frame_label(int(frame))}; expected uint8 (H, W) or (H, W, 3)"
+            )
+        return image
+
+    def _encode(self, images: list[np.ndarray], where: str) -> Any:
+        out = self.descriptor.encode(images)
+        self._dim = check_descriptor_output(out, len(images), self.dspec, where, self._dim)
+        return out
+
+    def max_ids(self, keyframes: np.ndarray) -> np.ndarray:
+        """For each keyframe, how many keyframes lie before ``frame - exclusion`` (its searchable prefix)."""
+        return np.searchsorted(keyframes, keyframes - self.ev.exclusion, side="left")
+
+    def warm_up(self, keyframes: np.ndarray) -> None:
+        """Encode a few frames untimed so that lazy initialisation and caches do not pollute timings."""
+        for frame in keyframes[: self.ev.warmup_frames]:
+            self._encode([self._load(frame)], self.sequence.frame_label(int(frame)))
+
+    def run(self, keyframes: np.ndarray) -> StreamResult:
+        return self._batch(keyframes) if self.ev.mode == "batch" else self._stream(keyframes)
+
+    def _progress(self, total: int, desc: str):
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, unit="frame", disable=not self.ev.progress, mininterval=1.0, dynamic_ncols=True)
+
+    def _stream(self, keyframes: np.ndarray) -> StreamResult:
+        n, k = len(keyframes), self.k
+        max_ids = self.max_ids(keyframes)
+        decode = np.zeros(n)
+        encode = np.zeros(n)
+        retrieve = np.full(n, np.nan)
+        is_query = max_ids > 0
+        q_rows = np.flatnonzero(is_query)
+        ids = np.full((len(q_rows), k), -1, np.int64)
+        scores = np.full((len(q_rows), k), -np.inf, np.float32)
+        parts = []
+        row = 0
+        clock = time.perf_counter
+        with self._progress(n, f"{self.dspec.name}+{self.ispec.name}") as bar:
+            for i, frame in enumerate(keyframes):
+                where = self.sequence.frame_label(int(frame))
+                t0 = clock()
+                image = self._load(frame)
+                t1 = clock()
+                vec = self._encode([image], where)
+                t2 = clock()
+                decode[i], encode[i] = (t1 - t0) * 1e3, (t2 - t1) * 1e3
+                if is_query[i]:
+                    t3 = clock()
+                    s, j = self.index.search(vec, k, int(max_ids[i]))
+                    retrieve[i] = (clock() - t3) * 1e3
+                    check_search_output(s, j, 1, k, int(max_ids[i]), self.ispec, where)
+                    scores[row], ids[row] = s[0], j[0]
+                    row += 1
+                self.index.add(vec)
+                parts.append(vec)
+                bar.update(1)
+        return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, _stack(parts, self.dspec.vectors))
+
+    def _batch(self, keyframes: np.ndarray) -> StreamResult:
+        n, k, bs = len(keyframes), self.k, int(self.ev.batch_size)
+        decode = np.zeros(n)
+        encode = np.zeros(n)
+        retrieve = np.full(n, np.nan)
+        parts = []
+        clock = time.perf_counter
+        with self._progress(n, f"{self.dspec.name}+{self.ispec.name} (batch)") as bar:
+            for start in range(0, n, bs):
+                frames = keyframes[start : start + bs]
+                t0 = clock()
+                images = [self._load(f) for f in frames]
+                t1 = clock()
+                vec = self._encode(images, f"frames {int(frames[0])}..{int(frames[-1])}")
+                t2 = clock()
+                decode[start : start + len(frames)] = (t1 - t0) * 1e3 / len(frames)
+                encode[start : start + len(frames)] = (t2 - t1) * 1e3 / len(frames)
+                parts.append(vec)
+                bar.update(len(frames))
+        vectors = _stack(parts, self.dspec.vectors)
+        self.index.add(vectors)
+        max_ids = self.max_ids(keyframes)
+        q_rows = np.flatnonzero(max_ids > 0)
+        t0 = clock()
+        scores, ids = self.index.search_causal(vectors[q_rows], k, max_ids[q_rows])
+        elapsed = (clock() - t0) * 1e3
+        check_search_output(scores, ids, len(q_rows), k, int(max_ids.max(initial=0)), self.ispec, "the batch search")
+        if len(q_rows):
+            retrieve[q_rows] = elapsed / len(q_rows)
+        return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, vectors)
+
+    def _result(self, keyframes, q_rows, ids, scores, decode, encode, retrieve, vectors) -> StreamResult:
+        ids = np.asarray(ids, np.int64)
+        frame_ids = np.where(ids >= 0, keyframes[np.maximum(ids, 0)], -1)
+        candidates = Candidates(
+            query=keyframes[q_rows],
+            ids=frame_ids,
+            scores=np.asarray(scores, np.float32),
+            accepted=ids >= 0,
+        )
+        return StreamResult(keyframes, candidates, decode, encode, retrieve, vectors)
+
+
+def select_keyframes(n_frames: int, ev: EvalConfig) -> np.ndarray:
+    """Every ``keyframe_stride``-th frame of the first ``max_frames`` (all when 0)."""
+    n = min(n_frames, ev.max_frames) if ev.max_frames else n_frames
+    return np.arange(0, n, ev.keyframe_stride, dtype=np.int64)
+
+
+def ground_truth_of(sequence: Sequence, keyframes: np.ndarray, ev: EvalConfig) -> GroundTruth:
+    """G(q) from the dataset's poses or explicit pairs, restricted to the evaluated keyframes."""
+    n = int(keyframes[-1]) + 1 if len(keyframes) else 0
+    if n and ev.exclusion >= n - 1:
+        raise ConfigError(
+            f"eval.exclusion={ev.exclusion} frames is as long as the evaluated sequence ({n} frames): "
+            "no frame would ever be searched. Use a shorter exclusion window or more frames."
+        )
+    poses = sequence.poses
+    if poses is not None:
+        poses = np.asarray(poses)
+        if poses.ndim != 3 or poses.shape[1:] not in ((4, 4), (3, 4)) or len(poses) != len(sequence):
+            raise DatasetError(
+                f"dataset '{sequence.name}' gave poses of shape {poses.shape}; expected ({len(sequence)}, 4, 4)"
+            )
+        if not np.all(np.isfinite(poses)):
+            bad = int(np.flatnonzero(~np.isfinite(poses).reshape(len(poses), -1).all(axis=1))[0])
+            raise DatasetError(f"dataset '{sequence.name}': the pose of {sequence.frame_label(bad)} holds NaN")
+        gt = groundtruth.from_poses(poses[:n], ev.max_dist, ev.max_angle, ev.exclusion)
+    else:
+        pairs = sequence.ground_truth_pairs()
+        if pairs is None:
+            raise DatasetError(
+                f"dataset '{sequence.name}' provides neither poses nor a loop-closure ground truth"
+            )
+        gt = groundtruth.from_pairs(pairs, n, ev.exclusion)
+    return groundtruth.restrict(gt, keyframes)

@@ -1,0 +1,113 @@
+"""Lazily decoded image files as a :class:`lcdzoo.api.Sequence`.
+
+Images are listed once (natural sort: ``img2`` before ``img10``) and decoded only when the runner
+asks for a frame, so decoding is timed apart from encoding and a long sequence costs no memory.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lcdzoo.api import Sequence
+from lcdzoo.errors import DatasetError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+
+
+def natural_key(name: str) -> list[Any]:
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
+def list_images(folder: str | Path, what: str = "image folder") -> list[Path]:
+    """Image files of a folder in natural order; a clear error when there are none."""
+    folder = Path(folder).expanduser()
+    if not folder.is_dir():
+        raise DatasetError(
+            f"{what} not found: {folder}. Check the path"
+            + (" (presets read $LCDZOO_DATASETS, by default ../shared/datasets)" if "datasets" in str(folder) else "")
+        )
+    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+    if not files:
+        raise DatasetError(f"{what} {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+    return sorted(files, key=lambda p: natural_key(p.name))
+
+
+def read_image(path: Path, grey: bool = False) -> np.ndarray:
+    """Decode one image to uint8 ``(H, W)`` or RGB ``(H, W, 3)``, naming the file when it fails."""
+    import cv2
+
+    if not path.is_file():
+        raise DatasetError(f"image file missing: {path}")
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
+    if image is None:
+        raise DatasetError(f"cannot decode image {path}: the file is unreadable or not an image")
+    if image.dtype != np.uint8:
+        image = cv2.convertScaleAbs(image, alpha=255.0 / max(float(image.max()), 1.0))
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return image
+
+
+class ImageFiles(Sequence):
+    """Frames from a list of image files, with optional poses, timestamps and training split."""
+
+    def __init__(
+        self,
+        files: list[Path],
+        *,
+        name: str,
+        grey: bool = False,
+        poses: np.ndarray | None = None,
+        timestamps: np.ndarray | None = None,
+        training: Sequence | None = None,
+        info: dict[str, Any] | None = None,
+    ):
+        self.files = files
+        self.name = name
+        self.grey = grey
+        self._poses = poses
+        self._timestamps = timestamps
+        self._training = training
+        self._info = info or {}
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def load(self, index: int) -> np.ndarray:
+        return read_image(self.files[index], self.grey)
+
+    def frame_label(self, index: int) -> str:
+        return f"frame {index} ({self.files[index]})"
+
+    @property
+    def poses(self) -> np.ndarray | None:
+        return self._poses
+
+    @property
+    def timestamps(self) -> np.ndarray | None:
+        return self._timestamps
+
+    def training_split(self) -> Sequence | None:
+        return self._training
+
+    def info(self) -> dict[str, Any]:
+        return {"n_frames": len(self), **self._info}
+
+
+def training_from_folders(folders: list[str], stride: int, grey: bool) -> ImageFiles | None:
+    """The training split made of image folders (every ``stride``-th image), or None."""
+    if not folders:
+        return None
+    if stride < 1:
+        raise DatasetError(f"dataset.train_stride must be >= 1, got {stride}")
+    files = [f for folder in folders for f in list_images(folder, "training image folder")][::stride]
+    return ImageFiles(
+        files,
+        name="training",
+        grey=grey,
+        info={"folders": [str(Path(f).expanduser()) for f in folders], "stride": stride},
+    )
