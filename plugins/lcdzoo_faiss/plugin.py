@@ -8,7 +8,7 @@ from lcdzoo.api import DENSE
 
 @lcdzoo.hookimpl
 def lcdzoo_register_indexes(registry):
-    from lcdzoo_faiss.flat import FlatConfig
+    from lcdzoo_faiss.config import FlatConfig
 
     registry.add(
         "faiss_flat",

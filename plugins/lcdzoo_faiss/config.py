@@ -1,0 +1,83 @@
+"""Configuration dataclasses of the Faiss indexes (no Faiss import here: registering stays light).
+
+Every field is settable on the command line (``index.nprobe=32``, ``index.metric=l2``). Field names
+follow Faiss's own parameter names (``nprobe``, ``efSearch``, ``efConstruction``) so that Faiss's
+documentation applies as is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lcdzoo.api import PartConfig
+
+
+@dataclass
+class FlatConfig(PartConfig):
+    """Exact search. ``kernel``: ``blas`` (a multi-threaded matrix-vector product over the prefix)
+    or ``faiss`` (Faiss's ``IndexFlat`` with ``IDSelectorRange``, one thread per query); both
+    return identical candidates (see ``lcdzoo_faiss.exact``)."""
+
+    metric: str = "ip"  # "ip" (inner product, cosine on normalised vectors) or "l2"
+    kernel: str = "blas"  # "blas" or "faiss"
+    batch_block: int = 4194304  # batch mode: floats per block of the score matrix (16 MiB)
+
+
+@dataclass
+class FaissConfig(PartConfig):
+    """Any Faiss index described by a factory string, with its search parameters and training.
+
+    ``factory`` may use ``{nlist}`` (IVF lists, 0 = about 4 sqrt(n_train), at most n_train / 39),
+    ``{M}``, ``{m}`` (PQ sub-quantisers) and ``{dout}`` (rotation output, 0 = d rounded down to a
+    multiple of m, at most 256): the presets are templates over these fields.
+    ``train_on``: ``training`` (the runner calls ``train`` with the encoded training split; adding
+    before that is an error), ``prefix`` (the first ``train_size`` vectors of the stream are
+    searched exactly, then used to train), or ``auto`` (``training`` when the runner trains the
+    index before the first add, ``prefix`` otherwise). ``train_size`` caps the training vectors
+    (a seeded sample of the training split) and is the warm-up length for ``prefix``.
+    ``device``: ``cpu``, or ``auto`` (a GPU copy when ``faiss.get_num_gpus() > 0`` and the index
+    type has one; see ``lcdzoo_faiss.gpu``).
+    """
+
+    factory: str = "IVF{nlist},Flat"
+    metric: str = "ip"
+    nprobe: int = 16  # IVF: inverted lists visited per query
+    efSearch: int = 64  # Faiss's name; HNSW: candidate list size while searching
+    efConstruction: int = 40  # HNSW: candidate list size while building
+    nlist: int = 0
+    M: int = 32  # HNSW graph degree
+    m: int = 32
+    dout: int = 0
+    train_on: str = "auto"  # "auto", "training" or "prefix"
+    train_size: int = 20000
+    seed: int = 0
+    device: str = "cpu"  # "cpu" or "auto"
+
+
+@dataclass
+class IVFConfig(FaissConfig):
+    factory: str = "IVF{nlist},Flat"
+    nprobe: int = 16
+
+
+@dataclass
+class HNSWConfig(FaissConfig):
+    factory: str = "HNSW{M}"
+    efSearch: int = 64
+
+
+@dataclass
+class IVFPQConfig(FaissConfig):
+    factory: str = "OPQ{m}_{dout},IVF{nlist},PQ{m}"
+    nprobe: int = 16
+    m: int = 32
+
+
+@dataclass
+class SQ8Config(FaissConfig):
+    factory: str = "SQ8"
+
+
+@dataclass
+class FactoryConfig(FaissConfig):
+    factory: str = "IVF256,Flat"
