@@ -1,0 +1,207 @@
+"""The ``dbow`` descriptor: ORB features turned into DBoW2 bag-of-words vectors.
+
+``encode`` returns a ``scipy.sparse.csr_matrix`` ``(n_images, n_words)`` float32 of L1-normalised
+TF-IDF weights (an image without keypoints gives an all-zero row). The features of the last
+encoded batch, with their words and DBoW2's direct index (node at ``direct_index_level`` -> feature
+ids), are kept for geometric verification: :meth:`DBoW.last_features`.
+
+The vocabulary is trained by :meth:`DBoW.fit` on the dataset's training split (at most
+``max_training_images`` frames, drawn with ``seed``), cached under ``cache_dir("dbow", key)`` with
+``key = content_key(settings, training identity)`` and reused by later runs; or loaded from a user
+file (``descriptor.vocabulary=/path/file.dbow``), in which case no fitting happens.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from lcdzoo.api import BOW, Descriptor, PartConfig, Sequence
+from lcdzoo.cache import cache_dir, content_key
+from lcdzoo.errors import ConfigError
+from lcdzoo_dbow.orb import Features, OrbExtractor
+from lcdzoo_dbow.vocabulary import FORMAT_VERSION, WEIGHTINGS, Vocabulary, VocabularyError, train
+
+log = logging.getLogger("lcdzoo.dbow")
+
+#: Fields that do not change the vocabulary (excluded from its cache key).
+_NOT_IN_KEY = ("name", "direct_index_level", "vocabulary")
+
+
+@dataclass
+class DBoWConfig(PartConfig):
+    # ORB (OpenCV), ORB-SLAM's defaults where they differ from OpenCV's
+    n_features: int = 1000
+    scale_factor: float = 1.2
+    n_levels: int = 8
+    fast_threshold: int = 20
+    edge_threshold: int = 31
+    patch_size: int = 31
+    min_side: int = 240  # frames with a shorter side below this are enlarged first (0: never)
+    # vocabulary tree
+    k: int = 10  # branching factor
+    depth: int = 6  # levels L (ORB-SLAM's vocabulary: k=10, L=6)
+    weighting: str = "tf_idf"  # tf_idf | tf | idf | binary
+    max_iterations: int = 20  # cap on k-majority iterations per node
+    seed: int = 0
+    max_training_images: int = 500  # training frames sampled with `seed` when the split is larger
+    direct_index_level: int = 2  # tree level of the direct index (ORB-SLAM: L - 4 = 2)
+    vocabulary: str = ""  # a vocabulary file to load instead of training
+
+
+def frame_digest(image: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(image).tobytes()).hexdigest()[:16] + f":{image.shape}"
+
+
+class DBoW(Descriptor):
+    produces = BOW
+
+    def __init__(self, config: DBoWConfig):
+        if config.weighting not in WEIGHTINGS:
+            raise ConfigError(f"descriptor.weighting must be one of {', '.join(WEIGHTINGS)}, got '{config.weighting}'")
+        if config.k < 2 or config.depth < 1:
+            raise ConfigError(f"descriptor.k must be >= 2 and descriptor.depth >= 1, got k={config.k}, depth={config.depth}")
+        if config.max_training_images < 1 or config.max_iterations < 1 or config.direct_index_level < 0:
+            raise ConfigError(
+                "descriptor.max_training_images and max_iterations must be >= 1 and direct_index_level >= 0; got "
+                f"{config.max_training_images}, {config.max_iterations}, {config.direct_index_level}"
+            )
+        self.config = config
+        self.orb = OrbExtractor(
+            config.n_features, config.scale_factor, config.n_levels, config.fast_threshold,
+            config.edge_threshold, config.patch_size, config.min_side,
+        )
+        self.vocabulary: Vocabulary | None = None
+        self.vocabulary_path: Path | None = None
+        self.fitted_on: dict[str, Any] = {}
+        self._last: list[Features] = []
+        if config.vocabulary:
+            self.vocabulary_path = Path(config.vocabulary).expanduser()
+            self.vocabulary = Vocabulary.load(self.vocabulary_path)
+            self.fitted_on = {"vocabulary_file": str(self.vocabulary_path), **self.vocabulary.meta}
+
+    @property
+    def needs_fit(self) -> bool:
+        return self.vocabulary is None
+
+    # --- fitting ------------------------------------------------------------------------------
+    def _settings(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self.config).items() if k not in _NOT_IN_KEY}
+
+    def training_frames(self, training: Sequence) -> np.ndarray:
+        """Indices of the training frames used: all, or a seeded sample of ``max_training_images``."""
+        n = len(training)
+        if n <= self.config.max_training_images:
+            return np.arange(n)
+        rng = np.random.default_rng(self.config.seed)
+        return np.sort(rng.choice(n, self.config.max_training_images, replace=False))
+
+    def fit(self, training: Sequence | None) -> None:
+        """Train (or load from the cache) the vocabulary on the training split."""
+        if training is None or len(training) == 0:
+            raise ConfigError(
+                "descriptor 'dbow' needs a training split to train its vocabulary, and this dataset has none; "
+                "give a trained vocabulary with descriptor.vocabulary=/path/vocabulary.dbow"
+            )
+        frames = self.training_frames(training)
+        first, last = training.load(int(frames[0])), training.load(int(frames[-1]))
+        identity = {
+            "name": getattr(training, "name", type(training).__name__),
+            "length": len(training),
+            "info": training.info(),
+            "frames": [training.frame_label(int(i)) for i in frames],
+            "pixels": [frame_digest(first), frame_digest(last)],
+        }
+        key = content_key(FORMAT_VERSION, self._settings(), identity)
+        path = cache_dir("dbow", key) / "vocabulary.dbow"
+        vocab = None
+        if path.exists():
+            try:
+                vocab = Vocabulary.load(path)
+                log.info("dbow: vocabulary from the cache %s", path)
+            except VocabularyError as exc:
+                log.warning("dbow: cached vocabulary unusable (%s); training again", exc)
+        if vocab is None:
+            t0 = time.perf_counter()
+            feats = []
+            for j, i in enumerate(frames):
+                image = first if j == 0 else last if j == len(frames) - 1 else training.load(int(i))
+                feats.append(self.orb(image).descriptors)
+                if (j + 1) % 100 == 0:
+                    log.info("dbow: ORB on training frame %d/%d", j + 1, len(frames))
+            meta = {"training": {k: v for k, v in identity.items() if k != "frames"}, "training_frames": len(frames)}
+            vocab = train(
+                feats, self.config.k, self.config.depth, self.config.weighting, self.config.seed,
+                self.config.max_iterations, meta,
+            )
+            vocab.save(path)
+            log.info(
+                "dbow: trained %d words on %d frames (%d features) in %.1f s -> %s",
+                vocab.n_words, len(frames), vocab.meta["n_features"], time.perf_counter() - t0, path,
+            )
+        self.vocabulary, self.vocabulary_path = vocab, path
+        self.fitted_on = {
+            "training": identity["name"],
+            "training_length": len(training),
+            "training_frames": len(frames),
+            "training_features": vocab.meta.get("n_features"),
+            "cache_key": key,
+        }
+
+    # --- encoding -----------------------------------------------------------------------------
+    def _vocab(self) -> Vocabulary:
+        if self.vocabulary is None:
+            raise ConfigError("descriptor 'dbow' has no vocabulary: call fit(training) or set descriptor.vocabulary")
+        return self.vocabulary
+
+    def encode(self, images: list[np.ndarray]) -> sp.csr_matrix:
+        vocab = self._vocab()
+        indptr: list[int] = [0]
+        indices: list[np.ndarray] = [np.zeros(0, np.int32)]
+        data: list[np.ndarray] = [np.zeros(0, np.float32)]
+        feats: list[Features] = []
+        for image in images:
+            f = self.orb(image)
+            ids, values, words, nodes = vocab.transform(f.descriptors, self.config.direct_index_level)
+            f.words, f.nodes = words, nodes
+            feats.append(f)
+            indices.append(ids)
+            data.append(values)
+            indptr.append(indptr[-1] + len(ids))
+        self._last = feats
+        return sp.csr_matrix(
+            (
+                np.concatenate(data).astype(np.float32, copy=False),
+                np.concatenate(indices).astype(np.int32, copy=False),
+                np.asarray(indptr, np.int64),
+            ),
+            shape=(len(images), vocab.n_words),
+            dtype=np.float32,
+        )
+
+    def last_features(self) -> list[Features]:
+        """ORB features of the last encoded batch, with words and direct index (``Features.direct_index()``)."""
+        return list(self._last)
+
+    def info(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"device": "cpu", "orb": self.orb.settings, "direct_index_level": self.config.direct_index_level}
+        if self.vocabulary is not None:
+            v = self.vocabulary
+            out.update(
+                {
+                    "vocabulary": {
+                        "k": v.k, "depth": v.depth, "weighting": v.weighting, "n_nodes": v.n_nodes,
+                        "n_words": v.n_words, "sha256": v.content_hash,
+                        "path": str(self.vocabulary_path) if self.vocabulary_path else None,
+                    },
+                    "fitted_on": self.fitted_on,
+                }
+            )
+        return out

@@ -1,0 +1,225 @@
+"""``inverted_file``: DBoW2's inverted index for bag-of-words vectors, the past only.
+
+Each word keeps a posting list of ``(image id, weight)`` in insertion order, so a query touches only
+the images that share one of its words, and the exclusion (``max_id``) is applied inside the search.
+Every score of :mod:`lcdzoo_dbow.scoring` is supported; results equal brute-force scoring of every
+database vector (ties broken by the smaller id), and images sharing no word score as brute force
+scores them (0 for ``l1``), so the ``k`` slots are filled as long as ``max_id >= k``.
+
+Adds are streamed: new rows go to a small buffer that is scored directly and merged into the
+posting lists (one counting-sort transpose) when it reaches ``buffer_rows`` rows, so adding one
+image at a time stays cheap and a query never rebuilds the index.
+
+``normalise_by_previous`` divides the scores by the score of the query against the last image
+added (the previous keyframe in the causal stream), as DLoopDetector and ORB-SLAM do; a query whose
+previous-image score is below ``min_previous_score`` returns no candidate (DLoopDetector skips it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from lcdzoo.api import BOW, Index, PartConfig
+from lcdzoo.errors import ConfigError, PluginOutputError
+from lcdzoo_dbow.scoring import check_scoring, contribution, finish, normalise_rows
+
+
+@dataclass
+class InvertedFileConfig(PartConfig):
+    scoring: str = "l1"  # l1 | l2 | chi_square | kl | bhattacharyya | dot_product (DBoW2's scores)
+    normalise_by_previous: bool = False  # divide by the score against the last image added (ORB-SLAM)
+    min_previous_score: float = 0.005  # below it a query gets no candidate (DLoopDetector)
+    buffer_rows: int = 256  # rows scored directly before they are merged into the posting lists
+
+
+def top_k(scores: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Best ``k`` of a score array, best first, ties by smaller id; padded with -inf / -1."""
+    n = len(scores)
+    out_s = np.full(k, -np.inf, np.float32)
+    out_i = np.full(k, -1, np.int64)
+    if n == 0 or k <= 0:
+        return out_s, out_i
+    if n > k:
+        part = np.argpartition(-scores, k - 1)[:k]
+        kth = scores[part].min()
+        above = np.flatnonzero(scores > kth)
+        equal = np.flatnonzero(scores == kth)[: k - len(above)]
+        sel = np.concatenate([above, equal])
+    else:
+        sel = np.arange(n)
+    order = np.lexsort((sel, -scores[sel]))
+    sel = sel[order]
+    out_s[: len(sel)] = scores[sel]
+    out_i[: len(sel)] = sel
+    return out_s, out_i
+
+
+class InvertedFile(Index):
+    accepts = BOW
+
+    def __init__(self, config: InvertedFileConfig):
+        self.scoring = check_scoring(config.scoring)
+        if config.normalise_by_previous and self.scoring == "kl":
+            raise ConfigError("index.normalise_by_previous needs a score in [0, 1]; it does not apply to scoring=kl")
+        if config.buffer_rows < 1:
+            raise ConfigError(f"index.buffer_rows must be >= 1, got {config.buffer_rows}")
+        self.normalise_by_previous = bool(config.normalise_by_previous)
+        self.min_previous_score = float(config.min_previous_score)
+        self.buffer_rows = int(config.buffer_rows)
+        self.n_words: int | None = None
+        self._n = 0
+        self._indptr = np.zeros(1, np.int64)
+        self._indices = np.zeros(0, np.int32)
+        self._data = np.zeros(0, np.float32)
+        self._nnz = 0
+        self._frozen = 0  # rows [0, frozen) are in the posting lists
+        self._col_ptr = np.zeros(1, np.int64)
+        self._post_ids = np.zeros(0, np.int32)
+        self._post_w = np.zeros(0, np.float32)
+        self._dense: np.ndarray | None = None
+
+    # --- input --------------------------------------------------------------------------------
+    def _check(self, vectors: Any, what: str) -> sp.csr_matrix:
+        if not sp.issparse(vectors):
+            raise PluginOutputError(
+                f"inverted_file {what}: expected a scipy.sparse CSR bag-of-words matrix, got {type(vectors).__name__}; "
+                "use a bag-of-words descriptor such as 'dbow'"
+            )
+        m = sp.csr_matrix(vectors)
+        if self.n_words is None:
+            self.n_words = int(m.shape[1])
+            self._col_ptr = np.zeros(self.n_words + 1, np.int64)
+            self._dense = np.zeros(self.n_words, np.float64)
+        elif m.shape[1] != self.n_words:
+            raise PluginOutputError(
+                f"inverted_file {what}: vectors over {m.shape[1]} words given to an index over {self.n_words} words "
+                "(was the vocabulary changed between frames?)"
+            )
+        if m.nnz and (not np.all(np.isfinite(m.data)) or m.data.min() < 0):
+            raise PluginOutputError(f"inverted_file {what}: bag-of-words weights must be finite and >= 0")
+        return normalise_rows(m, self.scoring)
+
+    # --- add ------------------------------------------------------------------------------------
+    def add(self, vectors: Any) -> None:
+        m = self._check(vectors, "add")
+        nnz = m.nnz
+        need = self._nnz + nnz
+        if need > len(self._indices):
+            cap = max(need, 2 * len(self._indices), 1024)
+            self._indices = np.resize(self._indices, cap)
+            self._data = np.resize(self._data, cap)
+        self._indices[self._nnz : need] = m.indices
+        self._data[self._nnz : need] = m.data
+        self._indptr = np.concatenate([self._indptr, self._nnz + m.indptr[1:]])
+        self._nnz = need
+        self._n += m.shape[0]
+        if self._n - self._frozen >= self.buffer_rows:
+            self._merge()
+
+    def _merge(self) -> None:
+        """Rebuild the posting lists over every row (counting-sort transpose: ids stay sorted)."""
+        csr = sp.csr_matrix(
+            (self._data[: self._nnz], self._indices[: self._nnz], self._indptr), shape=(self._n, self.n_words)
+        )
+        csc = csr.tocsc()
+        self._col_ptr = csc.indptr.astype(np.int64)
+        self._post_ids = csc.indices.astype(np.int32)
+        self._post_w = csc.data.astype(np.float32)
+        self._frozen = self._n
+
+    # --- search ---------------------------------------------------------------------------------
+    def _sums(self, words: np.ndarray, values: np.ndarray, max_id: int) -> np.ndarray:
+        """Summed per-word contributions of one query against ids ``[0, max_id)`` (float64)."""
+        sums = np.zeros(max_id, np.float64)
+        if len(words) == 0 or max_id == 0:
+            return sums
+        if self._frozen:
+            starts = self._col_ptr[words]
+            lens = self._col_ptr[words + 1] - starts
+            total = int(lens.sum())
+            if total:
+                offsets = np.cumsum(lens) - lens
+                idx = np.repeat(starts - offsets, lens) + np.arange(total)
+                ids = self._post_ids[idx]
+                qv = np.repeat(values, lens)
+                dv = self._post_w[idx]
+                if max_id < self._frozen:
+                    keep = ids < max_id
+                    ids, qv, dv = ids[keep], qv[keep], dv[keep]
+                sums += np.bincount(ids, contribution(self.scoring, qv, dv), minlength=max_id)[:max_id]
+        end_row = min(max_id, self._n)
+        if end_row > self._frozen:
+            a, b = self._indptr[self._frozen], self._indptr[end_row]
+            dense = self._dense
+            dense[words] = values
+            qv = dense[self._indices[a:b]]
+            dense[words] = 0.0
+            hit = np.flatnonzero(qv > 0)
+            if hit.size:
+                rows = np.repeat(
+                    np.arange(self._frozen, end_row, dtype=np.int64), np.diff(self._indptr[self._frozen : end_row + 1])
+                )[hit]
+                sums += np.bincount(rows, contribution(self.scoring, qv[hit], self._data[a:b][hit]), minlength=max_id)
+        return sums
+
+    def _score_rows(self, words: np.ndarray, values: np.ndarray, max_id: int) -> np.ndarray:
+        return finish(self.scoring, self._sums(words, values, max_id), values)
+
+    def _score_one(self, words: np.ndarray, values: np.ndarray, row: int) -> float:
+        """Score of a query against one stored row (for the previous-image normalisation)."""
+        a, b = self._indptr[row], self._indptr[row + 1]
+        common, qi, di = np.intersect1d(words, self._indices[a:b], assume_unique=True, return_indices=True)
+        s = float(contribution(self.scoring, values[qi], self._data[a:b][di]).sum()) if len(common) else 0.0
+        return float(finish(self.scoring, np.array([s]), values)[0])
+
+    def search(self, queries: Any, k: int, max_id: int) -> tuple[np.ndarray, np.ndarray]:
+        q = self._check(queries, "search")
+        n = q.shape[0]
+        scores = np.full((n, k), -np.inf, np.float32)
+        ids = np.full((n, k), -1, np.int64)
+        max_id = min(int(max_id), self._n)
+        if max_id <= 0 or k <= 0:
+            return scores, ids
+        for i in range(n):
+            words = q.indices[q.indptr[i] : q.indptr[i + 1]].astype(np.int64)
+            values = q.data[q.indptr[i] : q.indptr[i + 1]]
+            keep = values > 0
+            words, values = words[keep], values[keep]
+            row = self._score_rows(words, values, max_id)
+            if self.normalise_by_previous:
+                prev = self._score_one(words, values, self._n - 1)
+                if prev < self.min_previous_score:
+                    continue
+                row = row / prev
+            scores[i], ids[i] = top_k(row, k)
+        return scores, ids
+
+    def search_causal(self, queries: Any, k: int, max_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.normalise_by_previous:
+            raise ConfigError(
+                "index.normalise_by_previous needs the causal stream (the previous frame of each query); "
+                "the batch mode cannot know it: run the stream or set index.normalise_by_previous=false"
+            )
+        return super().search_causal(queries, k, max_ids)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def memory_bytes(self) -> int:
+        return int(
+            self._indices[: self._nnz].nbytes + self._data[: self._nnz].nbytes + self._indptr.nbytes
+            + self._col_ptr.nbytes + self._post_ids.nbytes + self._post_w.nbytes
+        )
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "scoring": self.scoring,
+            "normalise_by_previous": self.normalise_by_previous,
+            "min_previous_score": self.min_previous_score,
+            "n_words": self.n_words,
+            "exact": True,
+        }
