@@ -31,10 +31,9 @@ class FaissConfig(PartConfig):
     ``{M}``, ``{m}`` (PQ sub-quantisers) and ``{dout}`` (rotation output, 0 = d rounded down to a
     multiple of m, at most 256): the presets are templates over these fields.
     ``train_on``: ``training`` (the runner calls ``train`` with the encoded training split; adding
-    before that is an error), ``prefix`` (the first ``train_size`` vectors of the stream are
-    searched exactly, then used to train), or ``auto`` (``training`` when the runner trains the
-    index before the first add, ``prefix`` otherwise). ``train_size`` caps the training vectors
-    (a seeded sample of the training split) and is the warm-up length for ``prefix``.
+    before that is an error that says what to do) or ``prefix`` (the first ``prefix_size`` vectors
+    of the stream are searched exactly, then trained on). ``train_size`` caps the training vectors
+    (a seeded sample).
     ``device``: ``cpu``, or ``auto`` (a GPU copy when ``faiss.get_num_gpus() > 0`` and the index
     type has one; see ``lcdzoo_faiss.gpu``).
     """
@@ -48,8 +47,9 @@ class FaissConfig(PartConfig):
     M: int = 32  # HNSW graph degree
     m: int = 32
     dout: int = 0
-    train_on: str = "auto"  # "auto", "training" or "prefix"
-    train_size: int = 20000
+    train_on: str = "training"  # "training" or "prefix"
+    train_size: int = 20000  # at most this many training vectors (a seeded sample)
+    prefix_size: int = 1000  # train_on=prefix: warm-up vectors searched exactly, then trained on
     seed: int = 0
     device: str = "cpu"  # "cpu" or "auto"
 

@@ -8,12 +8,21 @@ from lcdzoo.api import DENSE
 
 @lcdzoo.hookimpl
 def lcdzoo_register_indexes(registry):
-    from lcdzoo_faiss.config import FlatConfig
+    from lcdzoo_faiss import config as c
 
     registry.add(
         "faiss_flat",
         "lcdzoo_faiss.flat:FaissFlat",
-        config=FlatConfig,
+        config=c.FlatConfig,
         accepts=DENSE,
-        summary="exact search, inner product (cosine on normalised vectors) or L2",
+        summary="exact search, inner product (cosine on normalised vectors) or L2; exact batch mode",
     )
+    presets = [
+        ("faiss_ivf", c.IVFConfig, "inverted file IVF{nlist},Flat, searched with nprobe"),
+        ("faiss_hnsw", c.HNSWConfig, "HNSW graph HNSW{M}, searched with efSearch"),
+        ("faiss_ivfpq", c.IVFPQConfig, "OPQ rotation, inverted file and product quantiser"),
+        ("faiss_sq8", c.SQ8Config, "8-bit scalar quantiser, exhaustive scan"),
+        ("faiss_factory", c.FactoryConfig, "any Faiss factory string: index.factory='IVF256,Flat'"),
+    ]
+    for name, cfg, summary in presets:
+        registry.add(name, "lcdzoo_faiss.factory:FaissIndex", config=cfg, accepts=DENSE, summary=summary)
