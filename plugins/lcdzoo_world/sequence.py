@@ -1,0 +1,175 @@
+"""The ``world`` dataset: generates the town and the drive once, caches the frames, loads them cheaply.
+
+Frames are rendered into one ``.npy`` file (written through a temporary file and renamed, so an
+interrupted generation never leaves a truncated cache) under ``cache_dir("world", key)`` with
+``key = content_key(every field that affects pixels, GENERATOR_VERSION)``; ``load(i)`` reads one
+frame from a memory map. The same config gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lcdzoo.api import Sequence
+from lcdzoo.errors import DatasetError
+from lcdzoo_world.config import GENERATOR_VERSION, Resolved, WorldConfig, resolve
+
+FRAME_RATE = 10.0  # Hz, like KITTI
+
+
+def cache_key(res: Resolved) -> str:
+    from lcdzoo.cache import content_key
+
+    return content_key(res.pixel_fields(), GENERATOR_VERSION)
+
+
+def generate(res: Resolved, folder: Path, progress: bool = True) -> None:
+    """Build the town, plan the drive and render every frame into ``folder`` (atomically per file)."""
+    from numpy.lib.format import open_memmap
+    from tqdm import tqdm
+
+    from lcdzoo.atomic import write_atomic, write_json_atomic
+    from lcdzoo_world.appearance import make_schedule
+    from lcdzoo_world.render import Renderer
+    from lcdzoo_world.route import kitti_poses, plan_drive
+    from lcdzoo_world.town import build_town
+
+    t0 = time.perf_counter()
+    town = build_town(res.seed, res.grid, res.block, res.route, res.styles, res.twins)
+    drive = plan_drive(town.streets, res.route, res.seed, res.speed, res.n_frames)
+    n = len(drive.psi)
+    sched = make_schedule(res.appearance, n, res.seed)
+    renderer = Renderer(town, res.width, res.height, res.hfov, sched, res.seed)
+    shape = (n, res.height, res.width, 3) if res.colour else (n, res.height, res.width)
+    n_sides = int(town.street.max()) + 1
+    style_hist = np.zeros((n, town.n_styles), np.uint16)
+    side_hist = np.zeros((n, n_sides), np.uint16)
+    t_setup = time.perf_counter() - t0
+
+    def write(tmp: str) -> None:
+        import cv2
+
+        frames = open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
+        bar = tqdm(range(n), desc=f"world {res.preset} seed {res.seed} ({res.appearance})", unit="frame",
+                   disable=not progress, leave=False)
+        for k in bar:
+            img = np.clip(renderer.render(k, drive.xz[k], float(drive.psi[k])), 0, 255).astype(np.uint8)
+            frames[k] = img if res.colour else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+            st, side, hit = renderer.last_columns
+            style_hist[k] = np.bincount(st[hit], minlength=town.n_styles)
+            side_hist[k] = np.bincount(side[hit], minlength=n_sides)
+        frames.flush()
+        del frames
+
+    t1 = time.perf_counter()
+    write_atomic(folder / "frames.npy", write)
+    t_render = time.perf_counter() - t1
+    poses = kitti_poses(drive)
+
+    def write_meta(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, poses=poses, timestamps=np.arange(n) / FRAME_RATE, step=drive.step, along=drive.along,
+                     xz=drive.xz, psi=drive.psi, style_hist=style_hist, side_hist=side_hist,
+                     steps=np.asarray(drive.steps, np.int64).reshape(-1, 4))
+
+    write_atomic(folder / "meta.npz", write_meta)
+    info = {
+        "generator_version": GENERATOR_VERSION,
+        "config": res.pixel_fields(),
+        "n_frames": n,
+        "n_buildings_segments": int(len(town.p0)),
+        "n_car_slots": int(len(town.car_pos)),
+        "n_billboards": int(len(town.bb_pos)),
+        "twin_groups": {str(k): int(v) for k, v in town.twin_of.items()},
+        "setup_s": round(t_setup, 3),
+        "render_s": round(t_render, 3),
+        "frames_per_s": round(n / max(t_render, 1e-9), 1),
+        "town_size_m": [float(np.ptp(town.streets.xs)), float(np.ptp(town.streets.zs))],
+    }
+    write_json_atomic(folder / "info.json", info)  # written last: its presence marks a complete cache
+
+
+class WorldSequence(Sequence):
+    """One generated drive (frames from a memory-mapped cache file)."""
+
+    def __init__(self, config: WorldConfig, *, training: bool = False):
+        from lcdzoo.cache import cache_dir
+
+        self.config = config
+        self.training = training
+        self.res = resolve(config, training=training)
+        self.key = cache_key(self.res)
+        self.folder = cache_dir("world", self.key)
+        self.generated = False
+        if not (self.folder / "info.json").exists():
+            generate(self.res, self.folder, progress=config.progress)
+            self.generated = True
+        try:
+            self.meta = json.loads((self.folder / "info.json").read_text())
+            with np.load(self.folder / "meta.npz") as m:
+                self._arrays = {k: m[k] for k in m.files}
+            self._frames = np.load(self.folder / "frames.npy", mmap_mode="r")
+        except (OSError, ValueError, KeyError) as exc:
+            raise DatasetError(
+                f"the cached world in {self.folder} is unreadable ({exc}); delete that folder and run again "
+                "to regenerate it"
+            ) from None
+        kind = "training" if training else "sequence"
+        self.name = f"world/{self.res.preset}/{kind}-seed{self.res.seed}/{self.res.appearance}"
+
+    def __len__(self) -> int:
+        return int(self._frames.shape[0])
+
+    def load(self, index: int) -> np.ndarray:
+        if not 0 <= index < len(self):
+            raise DatasetError(f"{self.name}: frame {index} is out of range 0..{len(self) - 1}")
+        return np.array(self._frames[index])
+
+    def frame_label(self, index: int) -> str:
+        return f"{self.folder / 'frames.npy'}[{index}] ({self.name})"
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return self._arrays["timestamps"]
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self._arrays["poses"]
+
+    def arrays(self, name: str) -> np.ndarray:
+        """Generator facts per frame: ``step`` (route street traversal, -1 in junctions), ``along``
+        (metres along it), ``xz``/``psi`` (top-view pose), ``style_hist`` and ``side_hist``
+        (columns showing each facade style / street side), ``steps`` (node pairs per traversal)."""
+        return self._arrays[name]
+
+    def training_split(self) -> Sequence | None:
+        if self.training:
+            return None
+        return WorldSequence(self.config, training=True)
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "generator": "lcdzoo_world",
+            "generator_version": GENERATOR_VERSION,
+            "cache": str(self.folder),
+            "key": self.key,
+            "preset": self.res.preset,
+            "seed": self.res.seed,
+            "appearance": self.res.appearance,
+            "resolution": [self.res.width, self.res.height],
+            "colour": self.res.colour,
+            "n_frames": len(self),
+            "frame_rate_hz": FRAME_RATE,
+            "training_seed": None if self.training else self.config.training_seed,
+            "generation_frames_per_s": self.meta.get("frames_per_s"),
+        }
+
+
+def world(config: WorldConfig) -> WorldSequence:
+    """Factory registered as the ``world`` dataset."""
+    return WorldSequence(config)
