@@ -22,6 +22,9 @@ The window is a few candidates wider than K in practice (``E`` is about 5e-4 in 
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import faiss
 import numpy as np
 
@@ -47,6 +50,21 @@ def window(d: int, query_norm: float | np.ndarray, max_norm: float, metric: str)
     return 2.0 * (2.0 * _SAFETY * bound) + 1e-30  # 2E, with E covering both kernels' errors
 
 
+@contextlib.contextmanager
+def single_thread(work: int, threshold: int = 1 << 20) -> Iterator[None]:
+    """Run a small Faiss call on one OpenMP thread: for tiny work, waking a thread pool costs more
+    (milliseconds on a loaded machine) than the call itself. Results do not depend on thread count."""
+    if work >= threshold:
+        yield
+        return
+    previous = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(previous)
+
+
 def pair_scores(queries: np.ndarray, database: np.ndarray, ids: np.ndarray, metric: str) -> np.ndarray:
     """Reference scores of ``queries[i]`` against ``database[ids[i, j]]`` (-inf where ``ids < 0``).
 
@@ -61,10 +79,12 @@ def pair_scores(queries: np.ndarray, database: np.ndarray, ids: np.ndarray, metr
         return out
     sp = faiss.swig_ptr
     d = database.shape[1]
-    if metric == "ip":
-        faiss.fvec_inner_products_by_idx(sp(out), sp(queries), sp(database), sp(ids), d, nx, ny)
-    else:
-        faiss.fvec_L2sqr_by_idx(sp(out), sp(queries), sp(database), sp(ids), d, nx, ny)
+    with single_thread(nx * ny * d):
+        if metric == "ip":
+            faiss.fvec_inner_products_by_idx(sp(out), sp(queries), sp(database), sp(ids), d, nx, ny)
+        else:
+            faiss.fvec_L2sqr_by_idx(sp(out), sp(queries), sp(database), sp(ids), d, nx, ny)
+    if metric == "l2":
         np.negative(out, out=out)
     out[ids < 0] = -np.inf
     return out
@@ -141,7 +161,8 @@ def prefix_search_faiss(
     w = window(database.shape[1], float(np.linalg.norm(q.astype(np.float64))), max_norm, metric)
     fetch = min(max_id, k + max(8, k))
     while True:
-        dist, ids = index.search(q, fetch, params=params)
+        with single_thread(0):  # one query runs on one thread anyway
+            dist, ids = index.search(q, fetch, params=params)
         s = dist[0] if metric == "ip" else -dist[0]
         found = int((ids[0] >= 0).sum())
         if found <= k:
