@@ -8,7 +8,7 @@ from lcdzoo.api import DENSE
 
 @lcdzoo.hookimpl
 def lcdzoo_register_descriptors(registry):
-    from lcdzoo_baselines.thumbnail import ThumbnailConfig
+    from lcdzoo_baselines.config import ThumbnailConfig
 
     registry.add(
         "thumbnail",

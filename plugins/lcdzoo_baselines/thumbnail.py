@@ -8,20 +8,14 @@ descriptor must beat.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
 import numpy as np
 
-from lcdzoo.api import DENSE, Descriptor, PartConfig
+from lcdzoo.api import DENSE, Descriptor
 from lcdzoo.errors import ConfigError
-
-
-@dataclass
-class ThumbnailConfig(PartConfig):
-    size: list[int] = field(default_factory=lambda: [64, 32])  # width, height
-    patch: int = 8  # side of the normalisation patches, in thumbnail pixels (0: normalise globally)
+from lcdzoo_baselines.config import ThumbnailConfig
 
 
 class Thumbnail(Descriptor):

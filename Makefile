@@ -1,0 +1,26 @@
+# Two commands for a new user (see README): `make run` and `make test`.
+# Both create .venv if it is missing and install lcdzoo with its built-in plugins into it.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.lcdzoo-installed
+
+.PHONY: run test lint clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[test]"
+	@touch $(STAMP)
+
+run: $(STAMP)
+	$(PY) -m lcdzoo descriptor=thumbnail index=faiss_flat
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+lint: $(STAMP)
+	$(PY) -m ruff check lcdzoo plugins tests benchmarks
+
+clean:
+	rm -rf $(VENV) outputs multirun .pytest_cache

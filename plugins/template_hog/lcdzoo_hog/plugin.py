@@ -1,0 +1,19 @@
+"""The plugin's entry point: registers the ``hog`` descriptor. Imports nothing heavy."""
+
+from __future__ import annotations
+
+import lcdzoo
+from lcdzoo.api import DENSE
+
+
+@lcdzoo.hookimpl
+def lcdzoo_register_descriptors(registry):
+    from lcdzoo_hog.hog import HogConfig
+
+    registry.add(
+        "hog",
+        "lcdzoo_hog.hog:Hog",
+        config=HogConfig,
+        produces=DENSE,
+        summary="histogram of oriented gradients over the whole resized image (OpenCV)",
+    )

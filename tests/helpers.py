@@ -1,0 +1,74 @@
+"""Test helpers: a small synthetic loop sequence and the shared datasets' location."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lcdzoo.api import Sequence
+from lcdzoo.config import data_root
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def shared_datasets() -> Path:
+    return data_root()
+
+
+def need_shared(*parts: str) -> Path:
+    """The shared dataset folder, or skip the test with the reason."""
+    path = shared_datasets().joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"shared dataset not available: {path} (set LCDZOO_DATASETS)")
+    return path
+
+
+def circle_poses(n: int, circumference: float, laps_offset: float = 0.0) -> np.ndarray:
+    """KITTI-convention poses driving around a circle at 1 m per frame (y down, z forward)."""
+    radius = circumference / (2 * np.pi)
+    angle = (np.arange(n) + laps_offset) / radius
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = radius * np.sin(angle)
+    poses[:, 2, 3] = radius * (1 - np.cos(angle))
+    # heading: rotate about the y (down) axis so that z points along the tangent
+    c, s = np.cos(angle), np.sin(angle)
+    poses[:, 0, 0], poses[:, 0, 2], poses[:, 2, 0], poses[:, 2, 2] = c, s, -s, c
+    return poses
+
+
+class LoopSequence(Sequence):
+    """Two laps of a circular route; each frame is a crop of a seeded texture at its route position,
+    so the second lap revisits (and looks like) the first."""
+
+    def __init__(self, lap: int = 120, laps: int = 2, seed: int = 0, noise: float = 4.0, size: tuple[int, int] = (48, 24)):
+        rng = np.random.default_rng(seed)
+        w, h = size
+        texture = rng.integers(0, 256, (h, (lap + 8) * 4), dtype=np.uint8).astype(np.float32)
+        import cv2
+
+        texture = cv2.GaussianBlur(texture, (0, 0), 1.5)
+        texture = np.concatenate([texture, texture[:, : w + 8]], axis=1)
+        n = lap * laps
+        self._images = []
+        for t in range(n):
+            x = (t % lap) * 4
+            crop = texture[:, x : x + w] + rng.normal(0, noise, (h, w))
+            self._images.append(np.clip(crop, 0, 255).astype(np.uint8))
+        self._poses = circle_poses(n, float(lap))
+        self.name = "loop"
+
+    def __len__(self) -> int:
+        return len(self._images)
+
+    def load(self, index: int) -> np.ndarray:
+        return self._images[index]
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self._poses
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return np.arange(len(self)) * 0.1

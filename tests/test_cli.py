@@ -1,0 +1,90 @@
+"""The command lines as a user runs them: the main job, errors, sweeps, plugin listing, a third-party plugin."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.helpers import REPO, need_shared
+
+
+def lcdzoo(*args, timeout=600, module="lcdzoo"):
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO)
+
+
+@pytest.mark.slow
+def test_thumbnail_on_nordland_writes_every_file(tmp_path):
+    need_shared("nordland", "summer")
+    run = lcdzoo("descriptor=thumbnail", "index=faiss_flat", "dataset=nordland", "eval.progress=false", f"hydra.run.dir={tmp_path}")
+    assert run.returncode == 0, run.stderr[-3000:]
+    for name in ("config.yaml", "candidates.parquet", "ground_truth.parquet", "timings.parquet", "metrics.json"):
+        assert (tmp_path / name).is_file(), name
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["dataset"] == "nordland" and metrics["n_frames"] == 7118
+    assert metrics["n_queries_with_loop"] == 3559
+    assert "Fine-Grained Top-K PR" in run.stdout and "100 ms budget" in run.stdout
+    # summer frame j is the match of winter frame j (+-1): Recall@25 is far above chance (25/3559)
+    assert metrics["recall_at_n"]["25"] > 0.05
+
+
+def test_unknown_name_is_one_clear_line():
+    run = lcdzoo("descriptor=thumbnial")
+    assert run.returncode == 2
+    assert "Did you mean 'thumbnail'" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_bad_value_is_one_clear_line(tmp_path):
+    need_shared("nordland", "summer")
+    run = lcdzoo("dataset=nordland", "eval.top_k=[0]", f"hydra.run.dir={tmp_path}")
+    assert run.returncode == 2 and "eval.top_k" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_missing_folder_is_one_clear_line(tmp_path):
+    run = lcdzoo("dataset=folder", f"dataset.images={tmp_path}/none", f"dataset.poses={tmp_path}/p.txt", f"hydra.run.dir={tmp_path}/run")
+    assert run.returncode == 2 and "image folder not found" in run.stderr and "Traceback" not in run.stderr
+
+
+@pytest.mark.slow
+def test_multirun_sweeps(tmp_path):
+    need_shared("gardens_point", "day_left")
+    run = lcdzoo(
+        "-m", "dataset=gardens_point", "descriptor.size=[32,16],[64,32]", "eval.progress=false",
+        f"hydra.sweep.dir={tmp_path}", "hydra.sweep.subdir=${hydra.job.num}",
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    sizes = [json.loads((tmp_path / str(i) / "metrics.json").read_text())["descriptor_info"]["size"] for i in (0, 1)]
+    assert sizes == [[32, 16], [64, 32]]
+
+
+def test_plugins_command_lists_parts_with_providers():
+    run = lcdzoo(module="lcdzoo.plugins")
+    assert run.returncode == 0, run.stderr
+    assert "thumbnail" in run.stdout and "from lcdzoo 0.1.0" in run.stdout and "config: size" in run.stdout
+    assert "presets in conf/dataset/" in run.stdout and "nordland" in run.stdout
+
+
+@pytest.fixture(scope="module")
+def hog_installed():
+    """Install the template third-party package into this environment, and remove it afterwards."""
+    args = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "-e", str(REPO / "plugins" / "template_hog")]
+    if importlib.util.find_spec("setuptools") is not None:
+        args.insert(5, "--no-build-isolation")
+    install = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert install.returncode == 0, install.stderr[-2000:]
+    yield
+    subprocess.run([sys.executable, "-m", "pip", "uninstall", "--quiet", "-y", "lcdzoo-hog"], capture_output=True, timeout=300)
+
+
+def test_template_plugin_is_discovered_through_its_entry_point(hog_installed, tmp_path):
+    listing = lcdzoo("--kind", "descriptor", module="lcdzoo.plugins")
+    assert "hog" in listing.stdout and "from lcdzoo-hog 0.1.0" in listing.stdout
+    need_shared("gardens_point", "day_left")
+    run = lcdzoo("descriptor=hog", "dataset=gardens_point", "eval.progress=false", f"hydra.run.dir={tmp_path}")
+    assert run.returncode == 0, run.stderr[-3000:]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["descriptor"] == "hog" and metrics["descriptor_info"]["provider"] == "lcdzoo-hog"
+    assert metrics["recall_at_n"]["1"] > 0.2  # HOG finds many Gardens Point places across the path
