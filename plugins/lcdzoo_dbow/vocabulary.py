@@ -57,7 +57,11 @@ def pack(descriptors: np.ndarray) -> np.ndarray:
 
 def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamming distances between packed rows, broadcasting over leading axes."""
-    return np.bitwise_count(a ^ b).sum(axis=-1, dtype=np.int32)
+    bits = np.bitwise_count(a ^ b)
+    out = bits[..., 0].astype(np.int32)
+    for j in range(1, bits.shape[-1]):  # by hand: several times faster than .sum(axis=-1)
+        out += bits[..., j]
+    return out
 
 
 class Vocabulary:
@@ -105,6 +109,7 @@ class Vocabulary:
             self.level[1:] = self.level[self.parent[1:]] + 1
         self._packed = pack(self.descriptors)
         self._digest: str | None = None
+        self._tables: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # --- properties -------------------------------------------------------------------------
     @property
@@ -123,31 +128,45 @@ class Vocabulary:
         return self._digest
 
     # --- transform --------------------------------------------------------------------------
+    def _descent_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Children table where a leaf leads to itself and a missing child to a penalised sentinel.
+
+        Every feature then takes exactly ``depth`` steps with no per-level filtering.
+        """
+        if self._tables is None:
+            n = self.n_nodes
+            table = np.where(self.children >= 0, self.children, n).astype(np.int32)
+            leaves = self.n_children == 0
+            table[leaves, 0] = np.flatnonzero(leaves)
+            packed = np.concatenate([self._packed, np.zeros((1, self._packed.shape[1]), np.uint64)])
+            penalty = np.zeros(n + 1, np.int16)  # 1024 > any Hamming distance of 256 bits
+            penalty[n] = 1024
+            self._tables = (table, packed, penalty)
+        return self._tables
+
     def descend(self, descriptors: np.ndarray, level: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(leaf node, node at ``level``) of each descriptor by greedy descent.
 
         The node at ``level`` is the ancestor of the leaf at that depth (the leaf itself when the
         leaf is shallower; the root for ``level <= 0``): DBoW2's direct-index node.
         """
-        q = pack(descriptors)
+        table, packed, penalty = self._descent_tables()
+        q = pack(descriptors)[:, None, :]
         n = q.shape[0]
         node = np.zeros(n, np.int32)
-        at_level = np.zeros(n, np.int32)
-        active = np.arange(n)
+        at_level = node
+        rows = np.arange(n)
         for step in range(1, self.depth + 1):
-            if active.size == 0:
-                break
-            ch = self.children[node[active]]
-            has = ch[:, 0] >= 0
-            active, ch = active[has], ch[has]
-            if active.size == 0:
-                break
-            dist = hamming(self._packed[ch], q[active, None, :])
-            dist[ch < 0] = 1 << 20
-            best = ch[np.arange(len(active)), np.argmin(dist, axis=1)]
-            node[active] = best
-            if step <= level:
-                at_level[active] = best
+            ch = table[node]
+            bits = np.bitwise_count(packed[ch] ^ q)  # (n, k, 4) uint8; summed by hand: much faster than .sum
+            dist = penalty[ch]
+            for j in range(bits.shape[2]):
+                dist += bits[..., j]
+            node = ch[rows, np.argmin(dist, axis=1)]
+            if step == level:
+                at_level = node
+        if level >= self.depth:
+            at_level = node
         return node, at_level
 
     def transform(self, descriptors: np.ndarray, level: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -217,7 +236,8 @@ class Vocabulary:
                 f"its header announces {expected}. Delete it (a cached vocabulary is retrained) or copy it again"
             )
         body, digest = blob[:-_DIGEST], blob[-_DIGEST:]
-        if hashlib.sha256(body).digest() != digest:
+        actual = hashlib.sha256(body).digest()
+        if actual != digest:
             raise VocabularyError(f"{what} is corrupt: its SHA-256 does not match its content. Delete it or copy it again")
         off = _HEADER.size
         try:
@@ -231,21 +251,21 @@ class Vocabulary:
         off += n_nodes * dbytes
         weights = np.frombuffer(body, "<f4", n_words, off)
         vocab = cls(k, depth, parent.copy(), desc.copy(), weights.copy(), WEIGHTINGS[wcode], meta)
-        vocab._digest = hashlib.sha256(body).hexdigest()
+        vocab._digest = actual.hex()
         return vocab
 
 
 # --- training -------------------------------------------------------------------------------
-def _majority(bits_src: np.ndarray, labels: np.ndarray, m: int) -> np.ndarray:
-    """Bitwise majority (DBoW2's k-majority centre) of each of ``m`` clusters, as (m, 32) uint8."""
-    n = len(labels)
-    sums = np.zeros((m, 8 * bits_src.shape[1]), np.float32)
-    for s in range(0, n, _CHUNK):
-        lab = labels[s : s + _CHUNK]
-        bits = np.unpackbits(bits_src[s : s + _CHUNK], axis=1).astype(np.float32)
-        onehot = np.zeros((len(lab), m), np.float32)
-        onehot[np.arange(len(lab)), lab] = 1.0
-        sums += onehot.T @ bits
+def _majority(raw: np.ndarray, labels: np.ndarray, m: int) -> np.ndarray:
+    """Bitwise majority (DBoW2's k-majority centre) of each of ``m`` non-empty clusters, (m, 32) uint8."""
+    order = np.argsort(labels, kind="stable")
+    sorted_labels = labels[order]
+    sums = np.zeros((m, 8 * raw.shape[1]), np.int64)
+    for s in range(0, len(labels), _CHUNK):
+        lab = sorted_labels[s : s + _CHUNK]
+        bits = np.unpackbits(raw[order[s : s + _CHUNK]], axis=1)
+        present, first = np.unique(lab, return_index=True)
+        sums[present] += np.add.reduceat(bits, first, axis=0, dtype=np.int64)
     counts = np.bincount(labels, minlength=m)
     need = (counts + 1) // 2
     return np.packbits(sums >= need[:, None], axis=1)

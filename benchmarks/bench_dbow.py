@@ -1,0 +1,179 @@
+"""DBoW speed: ORB extraction, vocabulary training and loading, BoW transform, inverted-file query.
+
+Run: ``.venv/bin/python benchmarks/bench_dbow.py`` (about a minute or two on 2 cores). Needs the
+shared Gardens Point frames (``$LCDZOO_DATASETS`` or ../shared/datasets); prints numbers measured in
+this run only, and the ratios of the inverted file to brute-force scipy sparse products on the same
+data. DBoW2's published figures (Galvez-Lopez & Tardos 2012): transform of ~1000 features <= 3 ms,
+inverted-file query of a 20,000-image database <= 5 ms.
+
+The 20,000-image database is built from real bag-of-words vectors: every Gardens Point frame is
+transformed, and the remaining database rows are drawn from the measured word-occurrence
+distribution of those real vectors (each synthetic row takes the word count of a real row), so that
+posting-list lengths follow what real images give; queries are real frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+from lcdzoo_dbow.inverted_file import InvertedFile, InvertedFileConfig, top_k
+from lcdzoo_dbow.orb import OrbExtractor
+from lcdzoo_dbow.vocabulary import Vocabulary, train
+
+from lcdzoo.config import data_root
+
+
+def ms(samples: list[float]) -> str:
+    a = np.asarray(samples) * 1e3
+    return f"mean {a.mean():7.3f}  p50 {np.median(a):7.3f}  p95 {np.percentile(a, 95):7.3f} ms"
+
+
+def timed(fn, *args):
+    t = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t
+
+
+def frames(folder: Path, n: int, size: tuple[int, int]) -> list[np.ndarray]:
+    files = sorted(folder.glob("Image*.jpg"))[:n]
+    return [cv2.resize(cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB), size, interpolation=cv2.INTER_AREA) for f in files]
+
+
+def full_tree(k: int, depth: int, seed: int) -> Vocabulary:
+    """A complete k-ary tree (k=10, L=6: 1,111,111 nodes, a million words) with random node descriptors."""
+    n = sum(k**level for level in range(depth + 1))
+    parent = np.concatenate([[-1], (np.arange(1, n) - 1) // k]).astype(np.int32)
+    rng = np.random.default_rng(seed)
+    desc = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+    return Vocabulary(k, depth, parent, desc, rng.random(k**depth).astype(np.float32) + 0.1)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train-frames", type=int, default=100, help="Gardens Point frames the vocabulary is trained on")
+    ap.add_argument("--database", type=int, default=20000)
+    ap.add_argument("--queries", type=int, default=100)
+    args = ap.parse_args()
+    root = data_root() / "gardens_point"
+    if not root.exists():
+        print(f"skipped: {root} not found (set LCDZOO_DATASETS)")
+        return 0
+    size = (1241, 376)  # KITTI's resolution
+    left, right = frames(root / "day_left", 200, size), frames(root / "day_right", 200, size)
+    orb = OrbExtractor(n_features=1000)
+    print(f"ORB (OpenCV {cv2.__version__}, 1000 features, 8 levels, x1.2) on Gardens Point frames resized to 1241x376")
+    for im in left[:3]:
+        orb(im)  # warm-up
+    times, feats_left = [], []
+    for im in left:
+        f, dt = timed(orb, im)
+        times.append(dt)
+        feats_left.append(f.descriptors)
+    feats_right = [orb(im).descriptors for im in right]
+    n_feat = np.mean([len(f) for f in feats_left])
+    print(f"  extraction            {ms(times)}  ({n_feat:.0f} features/frame, {len(left)} frames)")
+
+    print(f"\nvocabulary k=10, L=6, TF-IDF, trained on {args.train_frames} day_left frames")
+    vocab, dt = timed(train, feats_left[: args.train_frames], 10, 6, "tf_idf", 0, 20)
+    print(f"  training              {dt:7.2f} s  ({vocab.meta['n_features']} features -> {vocab.n_nodes} nodes, {vocab.n_words} words)")
+    big = full_tree(10, 6, seed=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = big.save(Path(tmp) / "full.dbow")
+        size_mb = path.stat().st_size / 1e6
+        loads = [timed(Vocabulary.load, path)[1] for _ in range(3)]
+    print(f"  load of a full k=10 L=6 tree ({big.n_nodes} nodes, {size_mb:.1f} MB, SHA-256 checked): {ms(loads)}")
+
+    print("\nBoW transform (descent to a word + TF-IDF vector + direct index at level 2), unseen day_right frames")
+    for name, v in (("trained vocabulary", vocab), ("full 1M-word tree", big)):
+        for f in feats_right[:3]:
+            v.transform(f, 2)
+        t = [timed(v.transform, f, 2)[1] for f in feats_right]
+        print(f"  {name:20s}  {ms(t)}  per frame of ~{np.mean([len(f) for f in feats_right]):.0f} features  (target <= 3 ms)")
+
+    # --- database of real-looking BoW vectors -------------------------------------------------
+    real = []
+    for f in feats_left + feats_right:
+        ids, vals, _, _ = vocab.transform(f)
+        real.append((ids, vals))
+    rng = np.random.default_rng(0)
+    occurrence = np.bincount(np.concatenate([i for i, _ in real]), minlength=vocab.n_words).astype(np.float64)
+    cdf = np.cumsum(occurrence) / occurrence.sum()
+    weights = vocab.word_weights.astype(np.float64)
+    rows_i, rows_v = [i for i, _ in real], [v for _, v in real]
+    lengths = [len(i) for i, _ in real]
+    while len(rows_i) < args.database:
+        m = lengths[int(rng.integers(len(lengths)))]
+        words = np.unique(np.searchsorted(cdf, rng.random(int(m * 1.15))))
+        words = words[weights[words] > 0][:m]
+        w = weights[words]
+        rows_i.append(words.astype(np.int32))
+        rows_v.append((w / w.sum()).astype(np.float32))
+    order = rng.permutation(args.database)  # real rows scattered through the database
+    indptr = np.concatenate([[0], np.cumsum([len(rows_i[j]) for j in order])])
+    db = sp.csr_matrix(
+        (np.concatenate([rows_v[j] for j in order]), np.concatenate([rows_i[j] for j in order]), indptr),
+        shape=(args.database, vocab.n_words), dtype=np.float32,
+    )
+    qidx = rng.choice(len(feats_left), args.queries, replace=False)
+    queries = sp.csr_matrix(
+        (np.concatenate([real[j][1] for j in qidx]), np.concatenate([real[j][0] for j in qidx]),
+         np.concatenate([[0], np.cumsum([len(real[j][0]) for j in qidx])])),
+        shape=(args.queries, vocab.n_words), dtype=np.float32,
+    )
+    print(f"\ninverted file, database of {args.database} images ({len(real)} real, the rest drawn from the real word "
+          f"distribution; {db.nnz / args.database:.0f} words/image), {args.queries} real queries, top-10, all ids searchable")
+    results = {}
+    for scoring in ("l1", "dot_product"):
+        index = InvertedFile(InvertedFileConfig(scoring=scoring))
+        t0 = time.perf_counter()
+        for j in range(args.database):
+            index.add(db[j : j + 1])
+        add_s = time.perf_counter() - t0
+        for j in range(5):
+            index.search(queries[j : j + 1], 10, args.database)
+        t, out = [], []
+        for j in range(args.queries):
+            (s, i), dt = timed(index.search, queries[j : j + 1], 10, args.database)
+            t.append(dt)
+            out.append(i[0])
+        results[scoring] = (np.median(t), out)
+        print(f"  query ({scoring:11s})   {ms(t)}  (target <= 5 ms); streamed add {add_s / args.database * 1e3:.3f} ms/image")
+    # --- brute force on the same data ---------------------------------------------------------
+    dbc = db.astype(np.float64).tocsr()
+    t, agree = [], 0
+    for j in range(args.queries):
+        q = queries[j : j + 1].astype(np.float64)
+        t0 = time.perf_counter()
+        s = np.asarray((dbc @ q.T).todense()).ravel()
+        _, ids = top_k(s, 10)
+        t.append(time.perf_counter() - t0)
+        agree += set(ids.tolist()) == set(results["dot_product"][1][j].tolist())
+    bf = np.median(t)
+    t_l1 = []
+    for j in range(min(args.queries, 20)):
+        q = queries[j : j + 1].astype(np.float64)
+        t0 = time.perf_counter()
+        dense_q = np.zeros(vocab.n_words)
+        dense_q[q.indices] = q.data
+        s = np.bincount(np.repeat(np.arange(dbc.shape[0]), np.diff(dbc.indptr)),
+                        np.minimum(dense_q[dbc.indices], dbc.data), minlength=dbc.shape[0])
+        top_k(s, 10)
+        t_l1.append(time.perf_counter() - t0)
+    print(f"  brute force scipy sparse product db @ q.T + top-10   {ms(t)}  (same top-10 as the inverted file's "
+          f"dot product for {agree}/{args.queries} queries)")
+    print(f"  brute force L1 over every stored weight (numpy)        {ms(t_l1)}")
+    print(f"  ratio inverted file / sparse product: L1 {results['l1'][0] / bf:.3f}, dot product "
+          f"{results['dot_product'][0] / bf:.3f}  (p50 times; < 1 means the inverted file is faster)")
+    print(f"  ratio inverted file L1 / brute-force L1: {results['l1'][0] / np.median(t_l1):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
