@@ -57,7 +57,7 @@ def make_schedule(level: str, n: int, seed: int) -> Schedule:
         gain = _knots(rng, n, every, lambda: rng.uniform(0.85, 1.05) * (1 + rng.uniform(-0.04, 0.04, 3)))
         az = _knots(rng, n, every, lambda: 0.8 + rng.uniform(-0.6, 0.6))
         strength = _knots(rng, n, every, lambda: rng.uniform(0.35, 0.55))
-        fog = _knots(rng, n, every, lambda: rng.uniform(250, 600))
+        fog = _knots(rng, n, every, lambda: rng.uniform(400, 900))
         rain = 0 * ones
         noise = 1.5 * ones
         exposure = 1 + rng.uniform(-0.03, 0.03, n)

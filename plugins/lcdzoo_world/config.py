@@ -8,7 +8,7 @@ from lcdzoo.api import DatasetConfig
 from lcdzoo.errors import ConfigError
 
 #: Bump when the generator changes what it draws: it is part of the cache key.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 APPEARANCES = ("none", "mild", "strong")
 

@@ -19,6 +19,7 @@ from lcdzoo_world.town import GROUND_RES, Town
 CAMERA_HEIGHT = 1.65
 FAR = 220.0  # metres: nothing is drawn beyond
 NEAR = 0.3
+SKY_DEPTH = 2 * FAR  # metres of air that fog has in front of the sky
 
 
 def _cross(ax, az, bx, bz):
@@ -241,7 +242,7 @@ class Renderer:
             out += (r * 60.0) * self.rain_bank[k % 4][..., None]
         fog_m = float(sch.fog[k])
         if np.isfinite(fog_m):
-            a = 1.0 - np.exp(-depth / fog_m)
+            a = 1.0 - np.exp(-np.minimum(depth, SKY_DEPTH) / fog_m)  # the sky fades only in thick fog
             fog_col = np.float32(0.8 * 255) * (sch.gain[k].astype(np.float32) * 0.5 + 0.5)
             out = out * (1 - a[..., None]).astype(np.float32) + a[..., None].astype(np.float32) * fog_col
         if sch.noise[k] > 0:

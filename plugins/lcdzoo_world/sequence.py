@@ -86,6 +86,7 @@ def generate(res: Resolved, folder: Path, progress: bool = True) -> None:
         "n_car_slots": int(len(town.car_pos)),
         "n_billboards": int(len(town.bb_pos)),
         "twin_groups": {str(k): int(v) for k, v in town.twin_of.items()},
+        "twin_steps": [list(p) for p in town.twin_steps],
         "setup_s": round(t_setup, 3),
         "render_s": round(t_render, 3),
         "frames_per_s": round(n / max(t_render, 1e-9), 1),

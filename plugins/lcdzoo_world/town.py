@@ -146,6 +146,7 @@ class Town:
     ground_origin: np.ndarray  # (x_min, z_min)
     streets: Streets
     twin_of: dict  # street side id -> twin group id
+    twin_steps: list  # (route step, route step) pairs whose streets are aliasing twins
     n_styles: int
 
 
@@ -187,6 +188,7 @@ def build_town(seed: int, grid: tuple[int, int], block: float, route: tuple, n_s
     horizontal = [k for k, (a, b) in enumerate(steps) if a[1] == b[1]]
     trng = np.random.default_rng([seed, 3])
     used: set = set()
+    twin_steps: list = []
     groups = 0
     for _ in range(200):
         if groups >= n_twins or len(horizontal) < 2:
@@ -203,6 +205,7 @@ def build_town(seed: int, grid: tuple[int, int], block: float, route: tuple, n_s
             twin_of[(e1, side)] = groups
             twin_of[(e2, s2)] = groups
         used.update([e1, e2])
+        twin_steps.append((int(k1), int(k2)))
         groups += 1
 
     def side_seed(e, side):
@@ -274,6 +277,7 @@ def build_town(seed: int, grid: tuple[int, int], block: float, route: tuple, n_s
         car_rear=np.asarray(car_rear), car_size=np.asarray(car_size), sprites=sprites,
         ground=ground, ground_origin=origin, streets=streets,
         twin_of={side_ids[k]: g for k, g in twin_of.items() if k in side_ids},
+        twin_steps=twin_steps,
         n_styles=n_styles,
     )
 

@@ -1,0 +1,204 @@
+"""Figures of the embedded world: a contact sheet and the trajectory with its ground-truth loops.
+
+    python -m lcdzoo_world.figures --out docs/            # default preset, seed 0
+    python -m lcdzoo_world.figures --out docs/ --preset tiny
+
+Writes ``world_contact_sheet.png`` (the same place at two visits under each appearance setting,
+and an aliasing pair: two different streets with the same facades) and ``world_trajectory.png``
+(top view with the frames that have a loop under the paper's ground truth, and the loop pairs as
+query frame vs matched frame). Only the frames shown are rendered, with the generator's own
+renderer and schedules, so the images are exactly what the cached sequence holds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from lcdzoo_world.config import WorldConfig, resolve
+
+
+def _setup(config: WorldConfig):
+    from lcdzoo_world.route import kitti_poses, plan_drive
+    from lcdzoo_world.town import build_town
+
+    res = resolve(config)
+    town = build_town(res.seed, res.grid, res.block, res.route, res.styles, res.twins)
+    drive = plan_drive(town.streets, res.route, res.seed, res.speed, res.n_frames)
+    return res, town, drive, kitti_poses(drive)
+
+
+def _renderer(res, town, n, appearance):
+    from lcdzoo_world.appearance import make_schedule
+    from lcdzoo_world.render import Renderer
+
+    return Renderer(town, res.width, res.height, res.hfov, make_schedule(appearance, n, res.seed), res.seed)
+
+
+def _frame(renderer, drive, k) -> np.ndarray:
+    return np.clip(renderer.render(k, drive.xz[k], float(drive.psi[k])), 0, 255).astype(np.uint8)
+
+
+def revisit_examples(gt, drive, count: int = 3) -> list[tuple[int, int]]:
+    """Ground-truth pairs with the longest gaps, on different streets."""
+    gap = gt.query - gt.match
+    order = np.argsort(-gap, kind="stable")
+    chosen, streets = [], set()
+    for i in order:
+        q, j = int(gt.query[i]), int(gt.match[i])
+        s = int(drive.step[q])
+        if s < 0 or drive.along[q] < 20 or s in streets:
+            continue
+        chosen.append((j, q))
+        streets.add(s)
+        if len(chosen) == count:
+            break
+    return chosen
+
+
+def aliasing_example(res, town, drive) -> tuple[int, int] | None:
+    """The most similar (thumbnail cosine) pair of frames on two twin streets at the same position."""
+    from lcdzoo_baselines.thumbnail import Thumbnail, ThumbnailConfig
+
+    if not town.twin_steps:
+        return None
+    desc = Thumbnail(ThumbnailConfig(size=[64, 32], patch=8))
+    rend = _renderer(res, town, len(drive.psi), "none")
+    best, best_pair = -2.0, None
+    for k1, k2 in town.twin_steps:
+        a = np.flatnonzero((drive.step == k1) & (drive.along > 15))[::4]
+        b = np.flatnonzero((drive.step == k2) & (drive.along > 15))
+        if not a.size or not b.size:
+            continue
+        b = b[np.abs(drive.along[b][None, :] - drive.along[a][:, None]).argmin(axis=1)]
+        ea = desc.encode([_frame(rend, drive, int(i)) for i in a])
+        eb = desc.encode([_frame(rend, drive, int(i)) for i in b])
+        sim = np.sum(ea * eb, axis=1)
+        i = int(np.argmax(sim))
+        if sim[i] > best:
+            best, best_pair = float(sim[i]), (int(min(a[i], b[i])), int(max(a[i], b[i])))
+    return best_pair
+
+
+def contact_sheet(config: WorldConfig, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lcdzoo.groundtruth import from_poses
+
+    res, town, drive, poses = _setup(config)
+    n = len(drive.psi)
+    gt = from_poses(poses, 1.5, 0.3, 100)
+    pairs = revisit_examples(gt, drive)
+    alias = aliasing_example(res, town, drive)
+    looks = ("none", "mild", "strong")
+    rend = {a: _renderer(res, town, n, a) for a in looks}
+    rows = len(pairs) + (1 if alias else 0)
+    fig, axes = plt.subplots(rows, 4, figsize=(4 * 3.3, rows * 3.3 * res.height / res.width + 0.6 * rows),
+                             squeeze=False)
+    for r, (j, q) in enumerate(pairs):
+        dist = np.linalg.norm(poses[q, :3, 3] - poses[j, :3, 3])
+        panels = [(j, "none", f"first visit: frame {j}")] + [
+            (q, a, f"revisit, {a}: frame {q}") for a in looks]
+        for c, (k, a, title) in enumerate(panels):
+            axes[r, c].imshow(_frame(rend[a], drive, k))
+            axes[r, c].set_title(title + (f"  ({dist:.1f} m)" if c == 1 else ""), fontsize=8)
+    if alias:
+        a, b = alias
+        dist = np.linalg.norm(poses[a, :3, 3] - poses[b, :3, 3])
+        r = rows - 1
+        axes[r, 0].imshow(_frame(rend["none"], drive, a))
+        axes[r, 0].set_title(f"aliasing: frame {a}", fontsize=8)
+        axes[r, 1].imshow(_frame(rend["none"], drive, b))
+        axes[r, 1].set_title(f"another street, frame {b}: {dist:.0f} m away", fontsize=8)
+        for c in (2, 3):
+            axes[r, c].set_visible(False)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"lcdzoo world ({res.preset}, seed {res.seed}): the same place at two visits under each "
+                 "appearance setting, and two distinct places that look alike", fontsize=9)
+    fig.tight_layout()
+    path = out / "world_contact_sheet.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def trajectory(config: WorldConfig, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lcdzoo.groundtruth import from_poses
+
+    res, town, drive, poses = _setup(config)
+    gt = from_poses(poses, 1.5, 0.3, 100)
+    x, z = poses[:, 0, 3], poses[:, 2, 3]
+    has = np.zeros(len(x), bool)
+    has[gt.query] = True
+    first: dict = {}
+    opposite = np.zeros(len(x), bool)
+    for k, (a, b) in enumerate(drive.steps):
+        if (b, a) in first and (a, b) not in first:
+            opposite |= drive.step == k
+        first.setdefault((a, b), k)
+    twin = np.isin(drive.step, [k for pair in town.twin_steps for k in pair])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw={"width_ratios": [1.25, 1]})
+    ax.plot(x, z, color="0.6", lw=1, label="drive")
+    ax.scatter(x[twin], z[twin], s=3, color="tab:orange", label="aliasing twin streets")
+    ax.scatter(x[opposite], z[opposite], s=3, color="tab:blue", label="revisit in the opposite direction (not a loop)")
+    ax.scatter(x[has], z[has], s=3, color="tab:red", label=f"query with a loop ({has.sum()} frames)")
+    ax.scatter(x[:1], z[:1], s=40, marker="^", color="k", label="start")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_title(f"top view: {len(x)} frames, {np.sum(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)) / 1000:.2f} km",
+                 fontsize=9)
+    legend = ax.legend(fontsize=7, loc="best")
+    for handle in legend.legend_handles:
+        if hasattr(handle, "set_sizes"):
+            handle.set_sizes([16])
+    bx.scatter(gt.query, gt.match, s=1, color="tab:red")
+    bx.set_xlim(0, len(x))
+    bx.set_ylim(0, len(x))
+    bx.set_aspect("equal")
+    bx.set_xlabel("query frame")
+    bx.set_ylabel("matched earlier frame")
+    bx.set_title(f"ground-truth loop pairs: {gt.n_pairs} (1.5 m, 0.3 rad, 100 frames excluded)", fontsize=9)
+    fig.suptitle(f"lcdzoo world ({res.preset}, seed {res.seed})", fontsize=10)
+    fig.tight_layout()
+    path = out / "world_trajectory.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m lcdzoo_world.figures", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="docs", help="folder for the PNGs (default docs/)")
+    parser.add_argument("--preset", default="default", choices=["default", "tiny"])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    from lcdzoo.errors import LcdzooError
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = WorldConfig(preset=args.preset, seed=args.seed)
+    try:
+        for path in (trajectory(config, out), contact_sheet(config, out)):
+            print(f"wrote {path}")
+    except LcdzooError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
