@@ -13,11 +13,11 @@ import pytest
 import scipy.io
 import torch
 import torch.nn.functional as F
+from lcdzoo_netvlad.backbones import vgg16_conv5
 from lcdzoo_netvlad.checkpoints import VGG16_CONV_INDICES, load_vgg16_checkpoint
 from lcdzoo_netvlad.config import NetVLADConfig
 from lcdzoo_netvlad.descriptor import NetVLADDescriptor
 from lcdzoo_netvlad.errors import CheckpointError
-from torchvision.models import vgg16
 
 K, C, SIZE = 4, 512, (64, 48)  # clusters, VGG16 conv5 channels, input width x height (multiples of 16)
 
@@ -25,7 +25,7 @@ K, C, SIZE = 4, 512, (64, 48)  # clusters, VGG16 conv5 channels, input width x h
 @pytest.fixture(scope="module")
 def weights():
     torch.manual_seed(0)
-    encoder = torch.nn.Sequential(*list(vgg16(weights=None).features.children())[:-2]).eval()
+    encoder = vgg16_conv5().eval()
     g = torch.Generator().manual_seed(1)
     centroids = F.normalize(torch.randn(K, C, generator=g), dim=1)
     assign = torch.randn(K, C, generator=g) * 5
@@ -199,6 +199,12 @@ def test_unknown_layout_lists_what_was_found(tmp_path):
         load_vgg16_checkpoint(bad)
 
 
-def test_conv_indices_match_torchvision():
-    convs = [i for i, m in enumerate(vgg16(weights=None).features.children()) if isinstance(m, torch.nn.Conv2d)]
-    assert tuple(convs) == VGG16_CONV_INDICES
+def test_conv5_is_torchvision_vgg16_without_last_relu_and_pool():
+    from torchvision.models import vgg
+
+    full = list(vgg.make_layers(vgg.cfgs["D"]).children())
+    ours = list(vgg16_conv5().children())
+    assert len(ours) == len(full) - 2 == 29 and isinstance(ours[-1], torch.nn.Conv2d)
+    assert [type(m) for m in ours] == [type(m) for m in full[:-2]]
+    convs = [i for i, m in enumerate(ours) if isinstance(m, torch.nn.Conv2d)]
+    assert tuple(convs) == VGG16_CONV_INDICES and ours[-1].out_channels == 512

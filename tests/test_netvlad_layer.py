@@ -17,7 +17,7 @@ def _random_layer(k=5, c=7, alpha=3.0, seed=0, layout="kc"):
     centres /= np.linalg.norm(centres, axis=1, keepdims=True)
     layer = NetVLAD(k, c, layout=layout)
     layer.init_from_centres(centres, alpha)
-    return layer, centres
+    return layer.requires_grad_(False), centres
 
 
 def _features(n=3, c=7, h=4, w=6, seed=1):

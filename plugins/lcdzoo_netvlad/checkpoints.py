@@ -1,0 +1,247 @@
+"""Safe loading of weights files: Lite0 state dicts and VGG16 NetVLAD checkpoints.
+
+Nothing here executes code from a file: PyTorch files are read with ``torch.load(...,
+weights_only=True)`` (tensors, containers and plain numbers only; the numpy scalars that
+pytorch-NetVlad stores in its ``recalls`` are allowed as data), ``.safetensors`` with safetensors,
+and MATLAB files with ``scipy.io.loadmat``. A pickle that names any other class or function is
+refused with a message that says how to re-save its tensors.
+
+Supported VGG16 NetVLAD layouts (the checkpoints are not bundled; see :data:`WHERE_TO_GET`):
+
+- ``pytorch-netvlad``: Nanne/pytorch-NetVlad's ``checkpoint.pth.tar`` / ``model_best.pth.tar``, a
+  dict whose ``state_dict`` holds ``encoder.<i>.weight|bias`` (torchvision's VGG16 ``features``
+  indices), ``pool.centroids`` ``(K, C)``, ``pool.conv.weight`` ``(K, C, 1, 1)`` and, for vladv2,
+  ``pool.conv.bias``; Patch-NetVLAD's variant adds the whitening ``WPCA.0.weight|bias``. Inputs use
+  ImageNet mean/std; the VLAD vector is flattened cluster-major.
+- ``hloc-mat``: the MATLAB NetVLAD network exported as a struct (``Pitts30K_struct.mat``, what hloc
+  downloads and converts at load time): ``net.layers{1..29}`` VGG16 conv weights ``S x S x IN x OUT``,
+  ``net.layers{31}`` NetVLAD assignment ``C x K`` and negated centres ``C x K``, ``net.layers{34}``
+  whitening ``1 x 1 x IN x OUT``; inputs are 0..255 minus ``net.meta.normalization.averageImage``;
+  the VLAD vector is flattened feature-major.
+"""
+
+from __future__ import annotations
+
+import pickle
+import re
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lcdzoo_netvlad.backbones import IMAGENET_NORMALISATION, Normalisation
+from lcdzoo_netvlad.errors import CheckpointError
+
+WHERE_TO_GET = (
+    "The VGG16 NetVLAD (Pitts30k) checkpoint is not bundled with lcdzoo (it is not ours to "
+    "redistribute, and lcdzoo downloads nothing at run time). Users usually get it from "
+    "(a) pytorch-NetVlad's README (github.com/Nanne/pytorch-NetVlad: the 'vgg16_netvlad_checkpoint' "
+    "folder, file checkpoints/checkpoint.pth.tar or model_best.pth.tar), (b) Patch-NetVLAD's "
+    "pretrained models (pittsburgh_WPCA4096.pth.tar), or (c) the MATLAB struct export that hloc uses, "
+    "https://cvg-data.inf.ethz.ch/hloc/netvlad/Pitts30K_struct.mat. Download one yourself and pass "
+    "descriptor.checkpoint=/path/to/file."
+)
+
+#: indices of the Conv2d layers in torchvision's VGG16 ``features``
+VGG16_CONV_INDICES = (0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28)
+#: layers of the MATLAB struct export: NetVLAD layer and whitening layer (0-based)
+MAT_NETVLAD_LAYER, MAT_WHITEN_LAYER = 30, 33
+
+
+@dataclass
+class NetVLADCheckpoint:
+    """A VGG16 NetVLAD checkpoint in one neutral form (torch tensors, our layer's conventions)."""
+
+    path: str
+    format: str
+    encoder: dict[str, torch.Tensor]  # keys "<i>.weight"/"<i>.bias" of VGG16 features[:-2]
+    centroids: torch.Tensor | None  # (K, C)
+    assign_weight: torch.Tensor | None  # (K, C)
+    assign_bias: torch.Tensor | None  # (K,) or None
+    layout: str  # "kc" or "ck"
+    normalisation: Normalisation
+    whiten_weight: torch.Tensor | None = None  # (D, K*C)
+    whiten_bias: torch.Tensor | None = None  # (D,)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def clusters(self) -> int | None:
+        return None if self.centroids is None else int(self.centroids.shape[0])
+
+
+def _numpy_safe_globals() -> list[Any]:
+    """numpy scalar/dtype reconstructors (data, not code), under their numpy 1.x and 2.x names."""
+    from numpy._core.multiarray import scalar
+
+    allowed: list[Any] = [scalar, (scalar, "numpy.core.multiarray.scalar"), np.dtype]
+    allowed += [type(np.dtype(t)) for t in ("float64", "float32", "int64", "int32", "bool")]
+    return allowed
+
+
+def _missing(path: Path, what: str) -> CheckpointError:
+    hint = f" {WHERE_TO_GET}" if what == "vgg16" else ""
+    return CheckpointError(f"weights file not found: '{path}'.{hint}")
+
+
+def torch_load_safe(path: str | Path, what: str = "") -> Any:
+    """``torch.load(path, weights_only=True)`` with errors a user can act on."""
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise _missing(path, what)
+    try:
+        with torch.serialization.safe_globals(_numpy_safe_globals()):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(exc))
+        name = found.group(1) if found else "an object that is not a tensor"
+        raise CheckpointError(
+            f"'{path}' carries code or a custom object ({name}), so lcdzoo refuses to load it: "
+            "weights are read with torch.load(weights_only=True), which never runs code from a file. "
+            "If you trust the file, re-save only its tensors, e.g. `python -c \"import torch; "
+            f"ck = torch.load('{path}', weights_only=False); torch.save(ck['state_dict'], 'weights.pth')\"`"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError) as exc:
+        raise CheckpointError(f"'{path}' is not a readable PyTorch file ({type(exc).__name__}: {exc})") from None
+
+
+def load_tensors(path: str | Path) -> OrderedDict[str, torch.Tensor]:
+    """A flat, ordered ``name -> tensor`` state dict from ``.pth``/``.pt``/``.safetensors``."""
+    path = Path(path).expanduser()
+    if path.suffix == ".safetensors":
+        if not path.is_file():
+            raise _missing(path, "")
+        from safetensors.torch import load_file
+
+        return OrderedDict(load_file(str(path)))
+    obj = torch_load_safe(path)
+    if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):
+        obj = obj["state_dict"]
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise CheckpointError(f"'{path}' does not hold a state dict (a mapping of names to tensors)")
+    return OrderedDict(obj)
+
+
+def _strip_parallel(key: str) -> str:
+    """``encoder.module.0.weight`` (DataParallel) -> ``encoder.0.weight``."""
+    parts = [p for p in key.split(".") if p != "module"]
+    return ".".join(parts)
+
+
+def load_vgg16_checkpoint(path: str | Path) -> NetVLADCheckpoint:
+    """Read a VGG16 NetVLAD checkpoint in any supported layout (chosen from the file's content)."""
+    path = Path(path).expanduser() if path else Path("")
+    if not str(path) or str(path) == ".":
+        raise CheckpointError(f"descriptor.backbone=vgg16 needs descriptor.checkpoint=<file>. {WHERE_TO_GET}")
+    if not path.is_file():
+        raise _missing(path, "vgg16")
+    if path.suffix.lower() == ".mat":
+        return _from_matlab_struct(path)
+    return _from_pytorch_netvlad(path)
+
+
+def _from_pytorch_netvlad(path: Path) -> NetVLADCheckpoint:
+    obj = torch_load_safe(path, "vgg16")
+    state = obj.get("state_dict", obj) if isinstance(obj, dict) else None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"'{path}' holds a {type(obj).__name__}, not a NetVLAD checkpoint dict")
+    state = {_strip_parallel(k): v for k, v in state.items() if isinstance(v, torch.Tensor)}
+    encoder = {k[len("encoder.") :]: v for k, v in state.items() if k.startswith("encoder.")}
+    expected = {f"{i}.{p}" for i in VGG16_CONV_INDICES for p in ("weight", "bias")}
+    if set(encoder) != expected or "pool.centroids" not in state or "pool.conv.weight" not in state:
+        shown = ", ".join(sorted(state)[:8])
+        raise CheckpointError(
+            f"'{path}' is not a pytorch-NetVlad VGG16 checkpoint: expected 'encoder.<i>.weight' for the 13 "
+            f"VGG16 conv layers, 'pool.centroids' and 'pool.conv.weight'; found keys {shown}"
+            f"{' ...' if len(state) > 8 else ''}. Supported layouts: pytorch-NetVlad .pth.tar, or the "
+            "MATLAB struct export (.mat) that hloc uses."
+        )
+    centroids = state["pool.centroids"].float()
+    k, c = centroids.shape
+    whiten_w = state.get("WPCA.0.weight")
+    whiten_b = state.get("WPCA.0.bias")
+    extra = {key: obj[key] for key in ("epoch", "best_score") if isinstance(obj, dict) and key in obj}
+    return NetVLADCheckpoint(
+        path=str(path),
+        format="pytorch-netvlad",
+        encoder={key: v.float() for key, v in encoder.items()},
+        centroids=centroids,
+        assign_weight=state["pool.conv.weight"].float().reshape(k, c),
+        assign_bias=state["pool.conv.bias"].float() if "pool.conv.bias" in state else None,
+        layout="kc",
+        normalisation=IMAGENET_NORMALISATION,
+        whiten_weight=None if whiten_w is None else whiten_w.float().reshape(whiten_w.shape[0], -1),
+        whiten_bias=None if whiten_b is None else whiten_b.float().reshape(-1),
+        extra={key: float(v) if isinstance(v, np.generic) else v for key, v in extra.items()},
+    )
+
+
+def _mat_weights(layers: Any, index: int, path: Path, what: str) -> list[np.ndarray]:
+    try:
+        weights = layers[index].weights
+    except (IndexError, AttributeError):
+        raise CheckpointError(
+            f"'{path}': net.layers{{{index + 1}}} ({what}) has no weights; is this the MATLAB NetVLAD "
+            "struct export (Pitts30K_struct.mat)?"
+        ) from None
+    return [np.asarray(w, dtype=np.float32) for w in np.atleast_1d(np.asarray(weights, dtype=object))]
+
+
+def _from_matlab_struct(path: Path) -> NetVLADCheckpoint:
+    from scipy.io import loadmat
+
+    from lcdzoo_netvlad.backbones import vgg16_conv5
+
+    try:
+        mat = loadmat(str(path), struct_as_record=False, squeeze_me=True)
+        net = mat["net"]
+        layers = net.layers
+    except Exception as exc:  # scipy raises many types for a damaged or foreign file
+        raise CheckpointError(
+            f"'{path}' is not a MATLAB NetVLAD struct export with a 'net.layers' cell array ({exc}). "
+            "Note: MATLAB v7.3 files and the original MatConvNet objects must first be exported with "
+            "netvlad_tf_open's net_class2struct.m, as hloc's Pitts30K_struct.mat is."
+        ) from None
+    encoder: dict[str, torch.Tensor] = {}
+    for i, module in enumerate(vgg16_conv5()):
+        if not isinstance(module, torch.nn.Conv2d):
+            continue
+        w, b = _mat_weights(layers, i, path, "VGG16 convolution")[:2]
+        w_t = torch.from_numpy(np.ascontiguousarray(w.transpose(3, 2, 0, 1)))
+        if tuple(w_t.shape) != tuple(module.weight.shape):
+            raise CheckpointError(
+                f"'{path}': net.layers{{{i + 1}}} has weights of shape {w.shape}, VGG16's conv layer {i} "
+                f"needs {tuple(module.weight.shape[2:]) + (module.in_channels, module.out_channels)}"
+            )
+        encoder[f"{i}.weight"], encoder[f"{i}.bias"] = w_t, torch.from_numpy(b.reshape(-1).copy())
+    assign, neg_centres = _mat_weights(layers, MAT_NETVLAD_LAYER, path, "NetVLAD")[:2]
+    if assign.ndim != 2 or assign.shape[0] != 512 or neg_centres.shape != assign.shape:
+        raise CheckpointError(
+            f"'{path}': the NetVLAD layer net.layers{{{MAT_NETVLAD_LAYER + 1}}} should hold two 512 x K "
+            f"arrays (assignment, negated centres), found {assign.shape} and {neg_centres.shape}"
+        )
+    whiten_w = whiten_b = None
+    if len(layers) > MAT_WHITEN_LAYER:
+        w, b = _mat_weights(layers, MAT_WHITEN_LAYER, path, "whitening")[:2]
+        w = w.reshape(-1, w.shape[-1])  # (IN, OUT)
+        whiten_w = torch.from_numpy(np.ascontiguousarray(w.T))
+        whiten_b = torch.from_numpy(b.reshape(-1).copy())
+    try:
+        average = np.asarray(net.meta.normalization.averageImage, dtype=np.float64).reshape(-1, 3)[0]
+    except (AttributeError, ValueError):
+        raise CheckpointError(f"'{path}': net.meta.normalization.averageImage (the input mean) is missing") from None
+    return NetVLADCheckpoint(
+        path=str(path),
+        format="hloc-mat",
+        encoder=encoder,
+        centroids=torch.from_numpy(np.ascontiguousarray(-neg_centres.T)),
+        assign_weight=torch.from_numpy(np.ascontiguousarray(assign.T)),
+        assign_bias=None,
+        layout="ck",
+        # 0..255 inputs minus the mean image, std 1: in units of uint8/255 that is std 1/255
+        normalisation=Normalisation(tuple(float(v) / 255.0 for v in average), (1 / 255.0,) * 3),
+        whiten_weight=whiten_w,
+        whiten_bias=whiten_b,
+    )

@@ -1,0 +1,376 @@
+"""The ``netvlad`` descriptor: backbone features -> NetVLAD pooling -> optional PCA-whitening.
+
+Default: EfficientNet-Lite0 (ImageNet weights from a PyPI package, offline) features of stage
+``blocks.4`` (112 channels, stride 16), K=64 clusters fitted by k-means on the training split,
+PCA-whitened to ``min(4096, training images - 1)`` dimensions. With ``backbone=vgg16`` and a
+NetVLAD checkpoint (Pitts30k), the trained layer (and whitening, when the checkpoint has one) are
+used as they are: the paper's configuration.
+
+Inference runs under ``torch.inference_mode`` in batches of ``batch_size`` images of equal input
+size, on the device chosen by ``device`` (CUDA when available), channels-last by default; rows are
+float32 and L2-normalised, so the inner product is the cosine similarity.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from lcdzoo.api import DENSE, Descriptor, Sequence
+from lcdzoo.errors import ConfigError
+from lcdzoo_netvlad import fitting
+from lcdzoo_netvlad.backbones import (
+    LITE0_STAGES,
+    LITE_NORMALISATION,
+    Lite0Features,
+    lite0_classifier,
+    lite0_weights_path,
+    parse_lite0_layer,
+    vgg16_conv5,
+)
+from lcdzoo_netvlad.checkpoints import load_vgg16_checkpoint
+from lcdzoo_netvlad.config import NetVLADConfig
+from lcdzoo_netvlad.layer import NetVLAD, estimate_alpha
+from lcdzoo_netvlad.pca import Whitening, fit_whitening, max_pca_dim
+from lcdzoo_netvlad.preprocess import resize as resize_image
+from lcdzoo_netvlad.preprocess import target_size, to_batch, to_rgb
+
+log = logging.getLogger("lcdzoo.netvlad")
+
+BACKBONES = ("efficientnet_lite0", "vgg16")
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when available, else the CPU; anything else as given (checked)."""
+    if name in ("", "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"descriptor.device='{name}' is not a device; use auto, cpu, cuda or cuda:N") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"descriptor.device='{name}' but CUDA is not available here; use device=auto or cpu")
+    return device
+
+
+def _check_config(config: NetVLADConfig) -> None:
+    if config.backbone not in BACKBONES:
+        raise ConfigError(f"descriptor.backbone='{config.backbone}' is unknown; choose one of {', '.join(BACKBONES)}")
+    if config.dtype not in DTYPES:
+        raise ConfigError(f"descriptor.dtype='{config.dtype}' is unknown; choose one of {', '.join(DTYPES)}")
+    for name in ("clusters", "batch_size", "features_per_image", "kmeans_iters"):
+        if int(getattr(config, name)) <= 0:
+            raise ConfigError(f"descriptor.{name} must be > 0, got {getattr(config, name)}")
+    for name in ("pca_dim", "long_side", "threads"):
+        if int(getattr(config, name)) < 0:
+            raise ConfigError(f"descriptor.{name} must be >= 0, got {getattr(config, name)}")
+    if config.size and (len(config.size) != 2 or min(config.size) <= 0):
+        raise ConfigError(f"descriptor.size must be [] or [width, height] > 0, got {list(config.size)}")
+    if config.alpha < 0 or not math.isfinite(config.alpha):
+        raise ConfigError(f"descriptor.alpha must be >= 0 (0: estimate it), got {config.alpha}")
+
+
+class NetVLADDescriptor(Descriptor):
+    """NetVLAD global descriptor (see the module docstring)."""
+
+    produces = DENSE
+
+    def __init__(self, config: NetVLADConfig):
+        _check_config(config)
+        self.config = config
+        self.device = resolve_device(config.device)
+        self.dtype = DTYPES[config.dtype]
+        if self.dtype == torch.float16 and self.device.type != "cuda":
+            raise ConfigError("descriptor.dtype=float16 needs a CUDA device; on the CPU use bfloat16 or float32")
+        self.pool: NetVLAD | None = None
+        self.whitening: Whitening | None = None
+        self._whiten_t: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.fitted_on: dict[str, Any] | None = None
+        self.checkpoint_info: dict[str, Any] = {}
+        self.input_sizes: set[tuple[int, int]] = set()
+        if config.backbone == "efficientnet_lite0":
+            self._init_lite0(config)
+        else:
+            self._init_vgg16(config)
+        self.backbone.eval().requires_grad_(False).to(self.device)
+        if config.channels_last:
+            self.backbone.to(memory_format=torch.channels_last)
+        self._forward_backbone = torch.compile(self.backbone) if config.compile else self.backbone
+
+    # -- construction ------------------------------------------------------------------------
+    def _init_lite0(self, config: NetVLADConfig) -> None:
+        stage = parse_lite0_layer(config.layer)
+        self.weights_path = config.checkpoint or str(lite0_weights_path())
+        self.backbone = Lite0Features(lite0_classifier(self.weights_path), stage)
+        self.layer = f"blocks.{stage}"
+        self.channels, self.stride = LITE0_STAGES[stage]
+        self.normalisation = LITE_NORMALISATION
+        self.layout = "kc"
+
+    def _init_vgg16(self, config: NetVLADConfig) -> None:
+        if config.layer not in ("", "conv5_3"):
+            raise ConfigError(f"descriptor.layer='{config.layer}': the vgg16 backbone uses conv5_3 only")
+        ck = load_vgg16_checkpoint(config.checkpoint)
+        self.weights_path = ck.path
+        self.backbone = vgg16_conv5()
+        self.backbone.load_state_dict(ck.encoder)
+        self.layer, self.channels, self.stride = "conv5_3", 512, 16
+        self.normalisation = ck.normalisation
+        self.layout = ck.layout
+        self.checkpoint_info = {"format": ck.format, **ck.extra}
+        if ck.centroids is not None:
+            self.pool = NetVLAD(ck.clusters, self.channels, layout=ck.layout)
+            self.pool.load_trained(ck.centroids, ck.assign_weight, ck.assign_bias)
+            self.pool.to(self.device)
+            if ck.clusters != config.clusters:
+                log.info("netvlad: the checkpoint has %d clusters; descriptor.clusters=%d is ignored",
+                         ck.clusters, config.clusters)
+        if config.pca_dim > 0 and ck.whiten_weight is not None:
+            w, b = ck.whiten_weight.numpy(), ck.whiten_bias.numpy()
+            self._set_whitening(Whitening(w, b, np.zeros(0, np.float32)))
+            self.checkpoint_info["whitening"] = f"from checkpoint ({w.shape[0]} dims)"
+
+    def _set_whitening(self, whitening: Whitening | None) -> None:
+        self.whitening = whitening
+        if whitening is None:
+            self._whiten_t = None
+        else:
+            self._whiten_t = (
+                torch.from_numpy(np.ascontiguousarray(whitening.weight)).to(self.device),
+                torch.from_numpy(np.ascontiguousarray(whitening.bias)).to(self.device),
+            )
+
+    # -- contract ----------------------------------------------------------------------------
+    @property
+    def needs_fit(self) -> bool:
+        return self.pool is None or (self.config.pca_dim > 0 and self.whitening is None)
+
+    @property
+    def dim(self) -> int | None:
+        """Output dimension, once known (after fitting or from the checkpoint)."""
+        if self.whitening is not None:
+            return self.whitening.dim
+        return None if self.pool is None else self.pool.output_dim
+
+    def encode(self, images: list[np.ndarray]) -> np.ndarray:
+        if self.needs_fit:
+            raise ConfigError(
+                "netvlad must be fitted before encoding (k-means clusters and PCA come from the dataset's "
+                "training split): call fit(training) first, or set descriptor.pca_dim=0 with a vgg16 checkpoint"
+            )
+        if not images:
+            return np.zeros((0, self.dim or 0), np.float32)
+        out: list[np.ndarray | None] = [None] * len(images)
+        with self._threads(), torch.inference_mode():
+            for idx, maps in self._feature_batches(images):
+                out_rows = self._aggregate(maps).cpu().numpy()
+                for j, row in zip(idx, out_rows, strict=True):
+                    out[j] = row
+        return np.ascontiguousarray(np.stack(out), dtype=np.float32)
+
+    def fit(self, training: Sequence) -> None:
+        """Fit k-means clusters (unless from a checkpoint) and the PCA on ``training``, cached on disk."""
+        if not self.needs_fit:
+            return
+        n = len(training)
+        if n == 0:
+            raise ConfigError(f"netvlad: the training split '{training.name}' has no frames")
+        indices = fitting.frame_indices(n, self.config.fit_images)
+        key_items = {
+            "version": fitting.FIT_VERSION,
+            "config": self._fit_config(),
+            "weights": fitting.file_identity(self.weights_path),
+            "training": fitting.training_identity(training, indices),
+        }
+        key = fitting.content_key(key_items)
+        path = fitting.cache_path(key)
+        cached = fitting.load_fitted(path)
+        if cached is not None:
+            self._restore(*cached)
+            log.info("netvlad: fitted state loaded from %s", path)
+            return
+        arrays, meta = self._fit_now(training, indices)
+        meta.update({"key": key, "cache": str(path)})
+        fitting.save_fitted(path, arrays, meta)
+        self._restore(arrays, meta)
+        log.info("netvlad: fitted on %d frames of '%s', saved to %s", len(indices), training.name, path)
+
+    def info(self) -> dict[str, Any]:
+        sizes = sorted(self.input_sizes)
+        return {
+            "backbone": self.config.backbone,
+            "layer": self.layer,
+            "weights": self.weights_path,
+            **({"checkpoint": self.checkpoint_info} if self.checkpoint_info else {}),
+            "device": str(self.device),
+            "device_name": torch.cuda.get_device_name(self.device) if self.device.type == "cuda" else "cpu",
+            "dtype": self.config.dtype,
+            "channels_last": bool(self.config.channels_last),
+            "compile": bool(self.config.compile),
+            "threads": self.config.threads or torch.get_num_threads(),
+            "resize": {"long_side": self.config.long_side, "size": list(self.config.size), "stride": self.stride},
+            "input_sizes": [list(s) for s in sizes],
+            "clusters": None if self.pool is None else self.pool.clusters,
+            "alpha": None if self.pool is None else self.pool.alpha,
+            "vlad_dim": None if self.pool is None else self.pool.output_dim,
+            "pca_dim": None if self.whitening is None else self.whitening.dim,
+            "dim": self.dim,
+            "fitted_on": self.fitted_on,
+        }
+
+    # -- inference ---------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _threads(self) -> Iterator[None]:
+        if self.config.threads <= 0 or self.device.type != "cpu":
+            yield
+            return
+        previous = torch.get_num_threads()
+        torch.set_num_threads(self.config.threads)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(previous)
+
+    def _prepare(self, images: list[np.ndarray]) -> list[np.ndarray]:
+        prepared = []
+        for i, image in enumerate(images):
+            rgb = to_rgb(image, f"image {i} of the batch")
+            w, h = target_size(rgb.shape[1], rgb.shape[0], self.config.long_side, self.config.size, self.stride)
+            prepared.append(resize_image(rgb, w, h))
+        return prepared
+
+    def _feature_batches(self, images: list[np.ndarray]) -> Iterator[tuple[list[int], torch.Tensor]]:
+        """``(indices, (n, C, h, w) float32 feature maps)`` for batches of equally sized images."""
+        prepared = self._prepare(images)
+        by_size: dict[tuple[int, int], list[int]] = {}
+        for i, im in enumerate(prepared):
+            by_size.setdefault((im.shape[1], im.shape[0]), []).append(i)
+        bs = self.config.batch_size
+        for size, members in by_size.items():
+            self.input_sizes.add(size)
+            for start in range(0, len(members), bs):
+                idx = members[start : start + bs]
+                x = to_batch([prepared[i] for i in idx], self.normalisation).to(self.device)
+                if self.config.channels_last:
+                    x = x.contiguous(memory_format=torch.channels_last)
+                yield idx, self._backbone(x)
+
+    def _backbone(self, x: torch.Tensor) -> torch.Tensor:
+        if self.dtype == torch.float32:
+            return self._forward_backbone(x)
+        with torch.autocast(device_type=self.device.type, dtype=self.dtype):
+            return self._forward_backbone(x).float()
+
+    def _aggregate(self, maps: torch.Tensor) -> torch.Tensor:
+        assert self.pool is not None
+        vlad = self.pool(maps)
+        if self._whiten_t is None:
+            return vlad
+        w, b = self._whiten_t
+        return F.normalize(torch.addmm(b, vlad, w.T), p=2, dim=1)
+
+    def local_features(self, images: list[np.ndarray]) -> list[np.ndarray]:
+        """``(P, C)`` L2-normalised local features of each image (what k-means clusters)."""
+        out: list[np.ndarray | None] = [None] * len(images)
+        with self._threads(), torch.inference_mode():
+            for idx, maps in self._feature_batches(images):
+                flat = F.normalize(maps.float().flatten(2), p=2, dim=1).transpose(1, 2).cpu().numpy()
+                for j, m in zip(idx, flat, strict=True):
+                    out[j] = np.ascontiguousarray(m)
+        return out  # type: ignore[return-value]
+
+    # -- fitting -----------------------------------------------------------------------------
+    def _fit_config(self) -> dict[str, Any]:
+        c = self.config
+        return {
+            "backbone": c.backbone, "layer": self.layer, "clusters": c.clusters, "alpha": c.alpha,
+            "pca_dim": c.pca_dim, "whiten": c.whiten, "long_side": c.long_side, "size": list(c.size),
+            "seed": c.seed, "fit_images": c.fit_images, "features_per_image": c.features_per_image,
+            "kmeans_iters": c.kmeans_iters, "pool_from_checkpoint": self.pool is not None,
+        }
+
+    def _fit_now(self, training: Sequence, indices: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        c = self.config
+        arrays: dict[str, np.ndarray] = {}
+        rng = np.random.default_rng(c.seed)
+        batch = c.batch_size
+        kept: dict[int, np.ndarray] = {}
+        n_samples = None
+        if self.pool is None:
+            samples, used = [], 0
+            for frame, fmap in fitting.iterate_training(training, indices, batch, self.local_features):
+                samples.append(fitting.sample_locations(fmap, c.features_per_image, rng))
+                used += fmap.nbytes
+                if used <= fitting.MAP_MEMORY_BUDGET:
+                    kept[frame] = fmap
+            samples_arr = np.concatenate(samples)
+            n_samples = int(len(samples_arr))
+            centres = fitting.kmeans_centres(samples_arr, c.clusters, c.kmeans_iters, c.seed)
+            alpha = c.alpha if c.alpha > 0 else estimate_alpha(samples_arr, centres)
+            pool = NetVLAD(c.clusters, self.channels, layout="kc")
+            pool.init_from_centres(centres, alpha)
+            self.pool = pool.to(self.device)
+            arrays.update(centroids=centres, alpha=np.array(alpha, np.float64))
+            if len(kept) < len(indices):
+                kept = {}
+        meta: dict[str, Any] = {
+            "name": training.name,
+            "frames_total": len(training),
+            "frames_used": int(len(indices)),
+            "local_features": n_samples,
+        }
+        if c.pca_dim > 0 and self.whitening is None:
+            vlad = self._training_vlad(training, indices, kept)
+            dim = min(c.pca_dim, max_pca_dim(*vlad.shape))
+            if dim < 1:
+                raise ConfigError(
+                    f"netvlad: PCA needs at least 2 training frames, '{training.name}' gives {len(vlad)}; "
+                    "set descriptor.pca_dim=0 or use a larger training split"
+                )
+            if dim < c.pca_dim:
+                log.warning("netvlad: descriptor.pca_dim=%d clamped to %d (%d training frames, VLAD dimension %d)",
+                            c.pca_dim, dim, len(vlad), vlad.shape[1])
+            whitening = fit_whitening(vlad, dim, whiten=c.whiten)
+            arrays.update(whiten_weight=whitening.weight, whiten_bias=whitening.bias, variances=whitening.variances)
+            meta["pca_dim"] = dim
+            meta["pca_dim_requested"] = c.pca_dim
+        return arrays, meta
+
+    def _training_vlad(self, training: Sequence, indices: np.ndarray, kept: dict[int, np.ndarray]) -> np.ndarray:
+        """NetVLAD vectors (before PCA) of the chosen training frames."""
+        assert self.pool is not None
+        if kept:
+            rows = []
+            with torch.inference_mode():
+                for frame in (int(i) for i in indices):
+                    fmap = torch.from_numpy(kept[frame]).to(self.device).T[None, :, :]  # (1, C, P)
+                    rows.append(self.pool(fmap).cpu().numpy()[0])
+            return np.stack(rows)
+        rows: list[np.ndarray] = []
+        for start in range(0, len(indices), self.config.batch_size):
+            chunk = [training.load(int(i)) for i in indices[start : start + self.config.batch_size]]
+            local: list[np.ndarray | None] = [None] * len(chunk)
+            with self._threads(), torch.inference_mode():
+                for idx, maps in self._feature_batches(chunk):
+                    for j, v in zip(idx, self.pool(maps).cpu().numpy(), strict=True):
+                        local[j] = v
+            rows.extend(local)  # type: ignore[arg-type]
+        return np.stack(rows)
+
+    def _restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        if "centroids" in arrays:
+            centres = arrays["centroids"]
+            pool = NetVLAD(centres.shape[0], centres.shape[1], layout="kc")
+            pool.init_from_centres(centres, float(arrays["alpha"]))
+            self.pool = pool.to(self.device)
+        if "whiten_weight" in arrays:
+            self._set_whitening(Whitening(arrays["whiten_weight"], arrays["whiten_bias"], arrays["variances"]))
+        self.fitted_on = meta

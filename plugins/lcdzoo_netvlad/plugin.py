@@ -1,0 +1,19 @@
+"""Entry point of the NetVLAD plugin: registers the ``netvlad`` descriptor (imports nothing heavy)."""
+
+from __future__ import annotations
+
+import lcdzoo
+from lcdzoo.api import DENSE
+
+
+@lcdzoo.hookimpl
+def lcdzoo_register_descriptors(registry):
+    from lcdzoo_netvlad.config import NetVLADConfig
+
+    registry.add(
+        "netvlad",
+        "lcdzoo_netvlad.descriptor:NetVLADDescriptor",
+        config=NetVLADConfig,
+        produces=DENSE,
+        summary="CNN features (EfficientNet-Lite0 or VGG16) + NetVLAD pooling + PCA-whitening",
+    )

@@ -1,0 +1,61 @@
+"""Resize policy and conversion of decoded images to normalised tensors.
+
+Policy (documented in :class:`lcdzoo_netvlad.config.NetVLADConfig`): keep the aspect ratio and
+scale the longer side to ``long_side`` (up or down); or force ``size=[w, h]``; or keep the native
+size (``long_side=0``). Both sides are then rounded to the nearest multiple of the backbone stride
+(at least one stride), so that every output location covers whole input cells: 1241x376 (KITTI)
+becomes 640x192, 960x540 becomes 640x352, 64x32 becomes 640x320. Shrinking uses area
+interpolation (no aliasing), enlarging bilinear.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from lcdzoo.errors import DatasetError
+from lcdzoo_netvlad.backbones import Normalisation
+
+
+def target_size(width: int, height: int, long_side: int, size: list[int] | tuple[int, ...], stride: int) -> tuple[int, int]:
+    """``(width, height)`` the network sees for an image of ``width x height``."""
+    if size:
+        w, h = float(size[0]), float(size[1])
+    elif long_side > 0:
+        scale = long_side / max(width, height)
+        w, h = width * scale, height * scale
+    else:
+        w, h = float(width), float(height)
+    return max(stride, int(round(w / stride)) * stride), max(stride, int(round(h / stride)) * stride)
+
+
+def to_rgb(image: np.ndarray, where: str) -> np.ndarray:
+    """A ``uint8`` ``(H, W, 3)`` view of a grey, RGB or RGBA image; a clear error otherwise."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise DatasetError(f"netvlad: {where} has dtype {image.dtype}; images must be uint8 (decoded pixels)")
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        return image[:, :, :3]
+    if image.ndim == 3 and image.shape[2] == 1:
+        return np.repeat(image, 3, axis=2)
+    raise DatasetError(f"netvlad: {where} has shape {image.shape}; expected (H, W) grey or (H, W, 3) RGB")
+
+
+def resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Resize an RGB image with area interpolation when shrinking, bilinear when enlarging."""
+    h0, w0 = image.shape[:2]
+    if (w0, h0) == (width, height):
+        return image
+    shrink = width * height < w0 * h0
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def to_batch(images: list[np.ndarray], norm: Normalisation) -> torch.Tensor:
+    """Stack equally sized ``uint8`` RGB images into a normalised ``(N, 3, H, W)`` float32 tensor."""
+    x = torch.from_numpy(np.ascontiguousarray(np.stack(images))).permute(0, 3, 1, 2).float().div_(255.0)
+    mean = torch.tensor(norm.mean, dtype=torch.float32).view(1, 3, 1, 1)
+    std = torch.tensor(norm.std, dtype=torch.float32).view(1, 3, 1, 1)
+    return x.sub_(mean).div_(std)
