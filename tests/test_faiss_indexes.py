@@ -14,7 +14,7 @@ TINY = {
     "faiss_flat": {},
     "faiss_ivf": {"nlist": 8, "nprobe": 2},
     "faiss_hnsw": {"M": 8, "efSearch": 8},
-    "faiss_ivfpq": {"m": 8, "nlist": 8, "nprobe": 2, "factory": "OPQ{m}_{dout},IVF{nlist},PQ{m}x4", "train_size": 300},
+    "faiss_ivfpq": {"m": 8, "nlist": 8, "nprobe": 2, "factory": "OPQ{m}_{dout},IVF{nlist},PQ{m}x4", "train_size": 300},  # OPQ path
     "faiss_sq8": {},
     "faiss_factory": {"factory": "PCA16,IVF8,SQ8", "nprobe": 2},
 }

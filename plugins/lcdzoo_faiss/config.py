@@ -14,12 +14,13 @@ from lcdzoo.api import PartConfig
 
 @dataclass
 class FlatConfig(PartConfig):
-    """Exact search. ``kernel``: ``blas`` (a multi-threaded matrix-vector product over the prefix)
-    or ``faiss`` (Faiss's ``IndexFlat`` with ``IDSelectorRange``, one thread per query); both
-    return identical candidates (see ``lcdzoo_faiss.exact``)."""
+    """Exact search. ``kernel``: ``faiss`` (Faiss's ``IndexFlat`` with ``IDSelectorRange``, one
+    thread per query: robust on a shared machine) or ``blas`` (a matrix-vector product over the
+    prefix on BLAS's thread pool: up to 2x faster on an idle machine, but 10x slower when other
+    processes load the cores); both return identical candidates (see ``lcdzoo_faiss.exact``)."""
 
     metric: str = "ip"  # "ip" (inner product, cosine on normalised vectors) or "l2"
-    kernel: str = "blas"  # "blas" or "faiss"
+    kernel: str = "faiss"  # "faiss" or "blas"
     batch_block: int = 4194304  # batch mode: floats per block of the score matrix (16 MiB)
 
 
@@ -68,7 +69,9 @@ class HNSWConfig(FaissConfig):
 
 @dataclass
 class IVFPQConfig(FaissConfig):
-    factory: str = "OPQ{m}_{dout},IVF{nlist},PQ{m}"
+    # PCAR: PCA + random rotation, which balances variance over the PQ sub-spaces; OPQ
+    # ("OPQ{m}_{dout},IVF{nlist},PQ{m}") learns the rotation but trains minutes longer
+    factory: str = "PCAR{dout},IVF{nlist},PQ{m}"
     nprobe: int = 16
     m: int = 32
 

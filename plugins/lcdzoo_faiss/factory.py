@@ -35,6 +35,7 @@ from lcdzoo.api import DENSE, Index
 from lcdzoo.errors import ConfigError, PluginOutputError
 from lcdzoo_faiss import params as sp
 from lcdzoo_faiss.config import FaissConfig, FlatConfig
+from lcdzoo_faiss.exact import single_thread
 from lcdzoo_faiss.flat import FaissFlat, check_metric
 
 _METRICS = {"ip": faiss.METRIC_INNER_PRODUCT, "l2": faiss.METRIC_L2}
@@ -239,7 +240,10 @@ class FaissIndex(Index):
         cfg = self.config
         params, _keep = sp.build(self._index, max_id, k, cfg.nprobe, cfg.efSearch)
         try:
-            dist, ids = self._index.search(queries, k, params=params)
+            # Faiss parallelises over queries: one query runs on one thread, and waking the pool
+            # for it costs milliseconds on a loaded machine
+            with single_thread(len(queries) * 1_000_000, threshold=2_000_000):
+                dist, ids = self._index.search(queries, k, params=params)
         except RuntimeError as exc:
             raise ConfigError(
                 f"index.factory='{self._factory}' cannot search with an IDSelector, so the exclusion cannot be "

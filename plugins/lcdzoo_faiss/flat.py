@@ -1,8 +1,8 @@
 """``faiss_flat``: exact nearest-neighbour search, the past only, in the stream and in batch mode.
 
 The vectors live in a Faiss ``IndexFlat``. A stream search scans only the prefix ``[0, max_id)``
-(``kernel=blas``: a matrix-vector product over the prefix view, which BLAS runs on every core;
-``kernel=faiss``: ``IndexFlat.search`` with ``IDSelectorRange(0, max_id)``, one thread per query),
+(``kernel=faiss``, the default: ``IndexFlat.search`` with ``IDSelectorRange(0, max_id)``, one
+thread per query; ``kernel=blas``: a matrix-vector product over the prefix view on BLAS's threads),
 so the ``k`` result slots are never spent on recent frames. :meth:`FaissFlat.search_causal`
 evaluates all queries at once with blocked matrix products and a causal mask. All three paths
 return identical ids and bit-identical scores (``lcdzoo_faiss.exact`` says why). Scores are

@@ -1,0 +1,206 @@
+"""Retrieval speed of the Faiss indexes, measured against floors taken in the same run.
+
+Part 1 (KITTI 00's length, N = 4541 frames, exclusion 100, K = 25, d = 4096 and 256):
+- streaming, one query at a time (``faiss_flat``, both kernels): total time, and its ratio to the
+  memory-bandwidth floor = bytes of the prefixes scanned / read bandwidth of a large array;
+- batch mode (``faiss_flat.search_causal``): total time, its ratio to the matrix-multiply floor =
+  causal FLOPs (2 d sum(max_id)) / measured float32 GEMM rate, and to the paper's 2.870 s.
+Part 2 (scaling, synthetic clustered vectors, d = 128 by default): for every preset and N from 10^3
+to 10^6, time per query (one query at a time, max_id = N - 100), the index's memory, and recall@1
+and @25 against exact search on the same queries.
+
+Run: ``.venv/bin/python benchmarks/bench_retrieval.py`` (about 5-10 minutes on 2 cores);
+``--sizes 1000 10000`` for a quick run. Threads: ``--threads`` (0 = all cores) sets BLAS, OpenMP
+and torch together (``lcdzoo.threads.limit_threads``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from lcdzoo.registry import build_registry
+from lcdzoo.threads import limit_threads
+
+PAPER_RETRIEVAL_S = 2.870  # NetVLAD + Faiss, KITTI 00, all 4541 frames (the paper's table)
+
+
+def unit(x: np.ndarray) -> np.ndarray:
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def trajectory_vectors(n: int, d: int, seed: int) -> np.ndarray:
+    """Descriptors along a route that revisits places: a smooth random walk plus loops."""
+    rng = np.random.default_rng(seed)
+    places = np.cumsum(rng.standard_normal((n, d)).astype(np.float32) * 0.05, axis=0)
+    revisit = slice(n // 2, n // 2 + n // 5)
+    places[revisit] = places[: n // 5] + 0.02 * rng.standard_normal((n // 5, d)).astype(np.float32)
+    return unit(places + 0.5 * rng.standard_normal(d).astype(np.float32))
+
+
+def read_bandwidth(threads: int, nbytes: int = 1 << 28) -> float:
+    """Bytes/s reading a large float32 array: the best of 5 reads by each of three readers (numpy's
+    ``max`` on one thread, on ``threads`` Python threads, and Faiss's OpenMP row norms)."""
+    import faiss
+
+    a = np.ones(nbytes // 4, dtype=np.float32)
+    parts = np.array_split(a, threads)
+    rows = a.reshape(-1, 256)
+    norms = np.empty(rows.shape[0], dtype=np.float32)
+
+    def omp_norms() -> None:
+        faiss.fvec_norms_L2sqr(faiss.swig_ptr(norms), faiss.swig_ptr(rows), 256, rows.shape[0])
+
+    best = np.inf
+    with ThreadPoolExecutor(threads) as pool:
+        for reader in (lambda: np.max(a), lambda: list(pool.map(np.max, parts)), omp_norms):
+            for _ in range(5):
+                t = time.perf_counter()
+                reader()
+                best = min(best, time.perf_counter() - t)
+    return a.nbytes / best
+
+
+def gemm_rate(d: int) -> float:
+    """FLOP/s of a float32 matrix product shaped like the batch mode's blocks (best of 3)."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((1024, d), dtype=np.float32)
+    b = rng.standard_normal((4096, d), dtype=np.float32)
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        a @ b.T
+        best = min(best, time.perf_counter() - t)
+    return 2.0 * 1024 * 4096 * d / best
+
+
+def part1(registry, n: int, dims: list[int], k: int, exclusion: int, threads: int) -> list[str]:
+    bw = read_bandwidth(threads)
+    rows = [f"read bandwidth (256 MiB array, {threads} threads): {bw / 1e9:.1f} GB/s"]
+    rows.append(
+        f"{'d':>5} {'mode':<22} {'total s':>9} {'floor s':>9} {'ratio':>6} {'vs paper 2.870 s':>17}"
+    )
+    for d in dims:
+        x = trajectory_vectors(n, d, seed=d)
+        max_ids = np.maximum(np.arange(n) - exclusion, 0)
+        q = np.flatnonzero(max_ids > 0)
+        scanned = float(max_ids.sum()) * d * 4
+        mem_floor = scanned / bw
+        results = {}
+        for kernel in ("blas", "faiss"):
+            index = registry.get("index", "faiss_flat").create({"kernel": kernel})
+            t_total = 0.0
+            ids = np.full((n, k), -1, np.int64)
+            for t in range(n):
+                if max_ids[t] > 0:
+                    t0 = time.perf_counter()
+                    _, ids[t] = (a[0] for a in index.search(x[t : t + 1], k, int(max_ids[t])))
+                    t_total += time.perf_counter() - t0
+                index.add(x[t : t + 1])
+            results[kernel] = ids
+            rows.append(
+                f"{d:>5} {'stream, kernel=' + kernel:<22} {t_total:>9.3f} {mem_floor:>9.3f} "
+                f"{t_total / mem_floor:>6.2f} {t_total / PAPER_RETRIEVAL_S:>16.2f}x"
+            )
+        rate = gemm_rate(d)
+        gemm_floor = 2.0 * d * float(max_ids.sum()) / rate
+        t0 = time.perf_counter()
+        _, bids = index.search_causal(x[q], k, max_ids[q])
+        t_batch = time.perf_counter() - t0
+        same = np.array_equal(bids, results["faiss"][q]) and np.array_equal(results["blas"], results["faiss"])
+        rows.append(
+            f"{d:>5} {'batch (GEMM + mask)':<22} {t_batch:>9.3f} {gemm_floor:>9.3f} "
+            f"{t_batch / gemm_floor:>6.2f} {t_batch / PAPER_RETRIEVAL_S:>16.2f}x"
+            f"   GEMM {rate / 1e9:.0f} GFLOP/s; identical to the stream: {same}"
+        )
+    return rows
+
+
+SCALING_PRESETS = {
+    "faiss_flat": {},
+    "faiss_ivf": {"nprobe": 16},
+    "faiss_hnsw": {"efSearch": 64},
+    "faiss_ivfpq": {"m": 32, "nprobe": 16},
+    "faiss_sq8": {},
+}
+
+
+def clustered(n: int, d: int, rng: np.random.Generator, centres: np.ndarray) -> np.ndarray:
+    """Clustered unit vectors: a random centre plus noise with a decaying spectrum (low intrinsic dim)."""
+    scale = (np.arange(1, d + 1, dtype=np.float32) ** -0.5) * 0.6
+    out = np.empty((n, d), dtype=np.float32)
+    for s in range(0, n, 200_000):
+        m = min(n, s + 200_000) - s
+        out[s : s + m] = centres[rng.integers(0, len(centres), m)] + rng.standard_normal((m, d), dtype=np.float32) * scale
+    return unit(out)
+
+
+def part2(registry, sizes: list[int], d: int, k: int, n_queries: int, train_size: int) -> list[str]:
+    rng = np.random.default_rng(0)
+    centres = rng.standard_normal((1000, d), dtype=np.float32)
+    train = clustered(train_size, d, rng, centres)
+    queries = clustered(n_queries, d, rng, centres)
+    rows = [f"{'N':>8} {'index':<12} {'factory':<22} {'ms/query':>9} {'memory MB':>10} {'R@1':>6} {'R@25':>6} {'build s':>8}"]
+    print(rows[0], flush=True)
+    for n in sizes:
+        base = clustered(n, d, np.random.default_rng(n), centres)
+        max_id = max(1, n - 100)
+        exact_ids = None
+        for name, over in SCALING_PRESETS.items():
+            t0 = time.perf_counter()
+            extra = {} if name == "faiss_flat" else {"train_size": train_size}
+            index = registry.get("index", name).create({**over, **extra})
+            if index.needs_training:
+                index.train(train)
+            index.add(base)
+            build = time.perf_counter() - t0
+            ids = np.empty((n_queries, k), np.int64)
+            index.search(queries[:1], k, max_id)  # warm-up
+            t0 = time.perf_counter()
+            for i in range(n_queries):
+                ids[i] = index.search(queries[i : i + 1], k, max_id)[1][0]
+            per_query = (time.perf_counter() - t0) * 1e3 / n_queries
+            if exact_ids is None:
+                exact_ids = ids.copy()
+            r1 = float(np.mean(ids[:, 0] == exact_ids[:, 0]))
+            r25 = float(np.mean([len(set(a) & set(b)) / k for a, b in zip(ids.tolist(), exact_ids.tolist(), strict=True)]))
+            info = index.info()
+            rows.append(
+                f"{n:>8} {name:<12} {info['factory']:<22} {per_query:>9.3f} {index.memory_bytes() / 1e6:>10.1f} "
+                f"{r1:>6.3f} {r25:>6.3f} {build:>8.1f}"
+            )
+            print(rows[-1], flush=True)
+            del index
+            gc.collect()
+        del base
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=0, help="BLAS/OpenMP threads (0: all cores)")
+    ap.add_argument("--frames", type=int, default=4541)
+    ap.add_argument("--dims", type=int, nargs="+", default=[4096, 256])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000, 100_000, 1_000_000])
+    ap.add_argument("--scaling-dim", type=int, default=128)
+    ap.add_argument("--queries", type=int, default=200)
+    ap.add_argument("--train-size", type=int, default=20_000)
+    ap.add_argument("--skip-part1", action="store_true")
+    args = ap.parse_args()
+    registry = build_registry()
+    with limit_threads(args.threads) as threads:
+        print(f"threads: {threads}")
+        if not args.skip_part1:
+            print(f"\n== Part 1: N = {args.frames}, exclusion 100, K = 25 ==")
+            for row in part1(registry, args.frames, args.dims, 25, 100, threads):
+                print(row, flush=True)
+        print(f"\n== Part 2: scaling, d = {args.scaling_dim}, {args.queries} queries, K = 25, exact = faiss_flat ==")
+        part2(registry, args.sizes, args.scaling_dim, 25, args.queries, args.train_size)
+
+
+if __name__ == "__main__":
+    main()
