@@ -77,9 +77,7 @@ class InvertedFile(Index):
         self._data = np.zeros(0, np.float32)
         self._nnz = 0
         self._frozen = 0  # rows [0, frozen) are in the posting lists
-        self._col_ptr = np.zeros(1, np.int64)
-        self._post_ids = np.zeros(0, np.int32)
-        self._post_w = np.zeros(0, np.float32)
+        self._csc: sp.csc_matrix | None = None  # posting lists: column w lists (image id, weight)
         self._dense: np.ndarray | None = None
 
     # --- input --------------------------------------------------------------------------------
@@ -92,7 +90,6 @@ class InvertedFile(Index):
         m = sp.csr_matrix(vectors)
         if self.n_words is None:
             self.n_words = int(m.shape[1])
-            self._col_ptr = np.zeros(self.n_words + 1, np.int64)
             self._dense = np.zeros(self.n_words, np.float64)
         elif m.shape[1] != self.n_words:
             raise PluginOutputError(
@@ -125,10 +122,7 @@ class InvertedFile(Index):
         csr = sp.csr_matrix(
             (self._data[: self._nnz], self._indices[: self._nnz], self._indptr), shape=(self._n, self.n_words)
         )
-        csc = csr.tocsc()
-        self._col_ptr = csc.indptr.astype(np.int64)
-        self._post_ids = csc.indices.astype(np.int32)
-        self._post_w = csc.data.astype(np.float32)
+        self._csc = csr.tocsc()
         self._frozen = self._n
 
     # --- search ---------------------------------------------------------------------------------
@@ -138,19 +132,15 @@ class InvertedFile(Index):
         if len(words) == 0 or max_id == 0:
             return sums
         if self._frozen:
-            starts = self._col_ptr[words]
-            lens = self._col_ptr[words + 1] - starts
-            total = int(lens.sum())
-            if total:
-                offsets = np.cumsum(lens) - lens
-                idx = np.repeat(starts - offsets, lens) + np.arange(total)
-                ids = self._post_ids[idx]
-                qv = np.repeat(values, lens)
-                dv = self._post_w[idx]
-                if max_id < self._frozen:
-                    keep = ids < max_id
-                    ids, qv, dv = ids[keep], qv[keep], dv[keep]
-                sums += np.bincount(ids, contribution(self.scoring, qv, dv), minlength=max_id)[:max_id]
+            # the posting lists of the query's words, gathered by scipy's compiled column selection
+            sub = self._csc[:, words]
+            if self.scoring in ("l2", "dot_product"):
+                frozen = sub @ values
+            else:
+                sub.data = contribution(self.scoring, np.repeat(values, np.diff(sub.indptr)), sub.data)
+                frozen = sub @ np.ones(len(words))
+            cut = min(max_id, self._frozen)
+            sums[:cut] += frozen[:cut]
         end_row = min(max_id, self._n)
         if end_row > self._frozen:
             a, b = self._indptr[self._frozen], self._indptr[end_row]
@@ -212,7 +202,7 @@ class InvertedFile(Index):
     def memory_bytes(self) -> int:
         return int(
             self._indices[: self._nnz].nbytes + self._data[: self._nnz].nbytes + self._indptr.nbytes
-            + self._col_ptr.nbytes + self._post_ids.nbytes + self._post_w.nbytes
+            + (0 if self._csc is None else self._csc.data.nbytes + self._csc.indices.nbytes + self._csc.indptr.nbytes)
         )
 
     def info(self) -> dict[str, Any]:
