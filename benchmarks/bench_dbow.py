@@ -29,16 +29,23 @@ from lcdzoo_dbow.vocabulary import Vocabulary, train
 
 from lcdzoo.config import data_root
 
+CPU: list[float] = []  # CPU seconds of the calls timed by `timed` since the last `ms`
+
 
 def ms(samples: list[float]) -> str:
+    """Wall-clock summary, plus the median CPU time of the same calls (robust to a shared machine)."""
     a = np.asarray(samples) * 1e3
-    return f"mean {a.mean():7.3f}  p50 {np.median(a):7.3f}  p95 {np.percentile(a, 95):7.3f} ms"
+    cpu = f"  (CPU p50 {np.median(CPU) * 1e3:7.3f})" if len(CPU) == len(samples) else ""
+    CPU.clear()
+    return f"mean {a.mean():7.3f}  p50 {np.median(a):7.3f}  p95 {np.percentile(a, 95):7.3f} ms{cpu}"
 
 
 def timed(fn, *args):
-    t = time.perf_counter()
+    c, t = time.process_time(), time.perf_counter()
     out = fn(*args)
-    return out, time.perf_counter() - t
+    wall = time.perf_counter() - t
+    CPU.append(time.process_time() - c)
+    return out, wall
 
 
 def frames(folder: Path, n: int, size: tuple[int, int]) -> list[np.ndarray]:
@@ -61,6 +68,19 @@ def main() -> int:
     ap.add_argument("--database", type=int, default=20000)
     ap.add_argument("--queries", type=int, default=100)
     args = ap.parse_args()
+    import os
+    import platform
+
+    from lcdzoo.threads import limit_threads
+
+    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f} at start; one thread (numpy, BLAS, OpenCV); wall-clock ms, CPU ms in brackets")
+    cv2.setNumThreads(1)
+    with limit_threads(1):
+        return run(args)
+
+
+def run(args: argparse.Namespace) -> int:
     root = data_root() / "gardens_point"
     if not root.exists():
         print(f"skipped: {root} not found (set LCDZOO_DATASETS)")
@@ -71,6 +91,7 @@ def main() -> int:
     print(f"ORB (OpenCV {cv2.__version__}, 1000 features, 8 levels, x1.2) on Gardens Point frames resized to 1241x376")
     for im in left[:3]:
         orb(im)  # warm-up
+    CPU.clear()
     times, feats_left = [], []
     for im in left:
         f, dt = timed(orb, im)
@@ -82,6 +103,7 @@ def main() -> int:
 
     print(f"\nvocabulary k=10, L=6, TF-IDF, trained on {args.train_frames} day_left frames")
     vocab, dt = timed(train, feats_left[: args.train_frames], 10, 6, "tf_idf", 0, 20)
+    CPU.clear()
     print(f"  training              {dt:7.2f} s  ({vocab.meta['n_features']} features -> {vocab.n_nodes} nodes, {vocab.n_words} words)")
     big = full_tree(10, 6, seed=0)
     with tempfile.TemporaryDirectory() as tmp:
@@ -94,6 +116,7 @@ def main() -> int:
     for name, v in (("trained vocabulary", vocab), ("full 1M-word tree", big)):
         for f in feats_right[:3]:
             v.transform(f, 2)
+        CPU.clear()
         t = [timed(v.transform, f, 2)[1] for f in feats_right]
         print(f"  {name:20s}  {ms(t)}  per frame of ~{np.mean([len(f) for f in feats_right]):.0f} features  (target <= 3 ms)")
 
@@ -138,6 +161,7 @@ def main() -> int:
         add_s = time.perf_counter() - t0
         for j in range(5):
             index.search(queries[j : j + 1], 10, args.database)
+        CPU.clear()
         t, out = [], []
         for j in range(args.queries):
             (s, i), dt = timed(index.search, queries[j : j + 1], 10, args.database)
@@ -146,6 +170,10 @@ def main() -> int:
         results[scoring] = (np.median(t), out)
         print(f"  query ({scoring:11s})   {ms(t)}  (target <= 5 ms); streamed add {add_s / args.database * 1e3:.3f} ms/image")
     # --- brute force on the same data ---------------------------------------------------------
+    touched = np.diff(db.tocsc().indptr)
+    per_query = [int(touched[queries.indices[queries.indptr[j] : queries.indptr[j + 1]]].sum()) for j in range(args.queries)]
+    print(f"  posting entries scanned per query: median {np.median(per_query):.0f} "
+          f"({np.median(per_query) / db.nnz:.1%} of the {db.nnz} stored weights)")
     dbc = db.astype(np.float64).tocsr()
     t, agree = [], 0
     for j in range(args.queries):
