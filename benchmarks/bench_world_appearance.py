@@ -27,8 +27,11 @@ ROOT = Path(__file__).resolve().parent.parent
 KS = ("1", "5", "10", "25")
 
 
-def run_job(appearance: str, preset: str, out: Path) -> Path:
+def run_job(appearance: str, preset: str, out: Path, reuse: bool) -> Path:
     run_dir = out / appearance
+    if reuse and (run_dir / "metrics.json").exists():
+        print(f"reusing {run_dir}")
+        return run_dir
     cmd = [sys.executable, "-m", "lcdzoo", "descriptor=thumbnail", "index=faiss_flat", "dataset=world",
            f"dataset.preset={preset}", f"dataset.appearance={appearance}", "dataset.progress=false",
            "eval.progress=false", f"hydra.run.dir={run_dir}"]
@@ -50,7 +53,7 @@ def false_positives(run_dir: Path, seq, top: int) -> list[dict]:
     tp_scores = np.sort(first.loc[first["true"], "score"].to_numpy())
     threshold = metrics["top_k"]["1"].get("max_f1_threshold")
     fps = first[~first["true"] & (first["candidate"] >= 0)].sort_values("score", ascending=False).head(top)
-    styles, sides = seq.arrays("style_hist").astype(float), seq.arrays("side_hist")
+    styles, sides = seq.arrays("style_hist").astype(float), seq.arrays("side_hist").astype(np.int64)
     twin_of = {int(k): v for k, v in seq.meta.get("twin_groups", {}).items()}
     xz = seq.poses[:, [0, 2], 3]
     rows = []
@@ -99,6 +102,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="default", choices=["default", "tiny"])
     parser.add_argument("--out", default="", help="run folders (default: a temporary folder)")
+    parser.add_argument("--reuse", action="store_true", help="reuse finished runs found in --out")
     parser.add_argument("--top", type=int, default=5, help="false positives listed per run")
     parser.add_argument("--figure", default=str(ROOT / "docs" / "world_top_false_positive.png"))
     args = parser.parse_args()
@@ -110,7 +114,7 @@ def main() -> None:
     metrics, seqs, fps = {}, {}, {}
     spec = build_registry().get("dataset", "world")
     for appearance in looks:
-        run_dir = run_job(appearance, args.preset, out)
+        run_dir = run_job(appearance, args.preset, out, args.reuse)
         metrics[appearance] = json.loads((run_dir / "metrics.json").read_text())
         seqs[appearance] = spec.create({"preset": args.preset, "appearance": appearance, "progress": False})
         fps[appearance] = false_positives(run_dir, seqs[appearance], args.top)
