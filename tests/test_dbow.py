@@ -258,6 +258,14 @@ def test_fit_encode_cache_and_direct_index(tmp_path, monkeypatch):
     again.fit(training)  # loaded from the cache: same vocabulary, no second file
     assert again.vocabulary.content_hash == dbow.vocabulary.content_hash
     assert len(list(tmp_path.rglob("vocabulary.dbow"))) == 1
+    files[0].write_bytes(files[0].read_bytes()[:100])  # a damaged cache entry is trained again
+    retrained = DBoW(config)
+    retrained.fit(training)
+    assert retrained.vocabulary.content_hash == dbow.vocabulary.content_hash
+    assert Vocabulary.load(files[0]).content_hash == dbow.vocabulary.content_hash
+    other = DBoW(DBoWConfig(name="dbow", n_features=300, k=5, depth=3, max_training_images=6, seed=4))
+    other.fit(training)  # another seed: another sample and another cache entry
+    assert len(list(tmp_path.rglob("vocabulary.dbow"))) == 2
 
     seq = GardensPoint(range(100, 103))
     images = [seq.load(i) for i in range(3)]

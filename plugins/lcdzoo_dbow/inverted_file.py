@@ -111,16 +111,20 @@ class InvertedFile(Index):
             self._data = np.resize(self._data, cap)
         self._indices[self._nnz : need] = m.indices
         self._data[self._nnz : need] = m.data
-        self._indptr = np.concatenate([self._indptr, self._nnz + m.indptr[1:]])
+        rows = m.shape[0]
+        if self._n + rows + 1 > len(self._indptr):
+            self._indptr = np.resize(self._indptr, max(self._n + rows + 1, 2 * len(self._indptr)))
+        self._indptr[self._n + 1 : self._n + rows + 1] = self._nnz + m.indptr[1:]
         self._nnz = need
-        self._n += m.shape[0]
+        self._n += rows
         if self._n - self._frozen >= self.buffer_rows:
             self._merge()
 
     def _merge(self) -> None:
         """Rebuild the posting lists over every row (counting-sort transpose: ids stay sorted)."""
         csr = sp.csr_matrix(
-            (self._data[: self._nnz], self._indices[: self._nnz], self._indptr), shape=(self._n, self.n_words)
+            (self._data[: self._nnz], self._indices[: self._nnz], self._indptr[: self._n + 1]),
+            shape=(self._n, self.n_words),
         )
         self._csc = csr.tocsc()
         self._frozen = self._n
@@ -201,7 +205,7 @@ class InvertedFile(Index):
 
     def memory_bytes(self) -> int:
         return int(
-            self._indices[: self._nnz].nbytes + self._data[: self._nnz].nbytes + self._indptr.nbytes
+            self._indices[: self._nnz].nbytes + self._data[: self._nnz].nbytes + self._indptr[: self._n + 1].nbytes
             + (0 if self._csc is None else self._csc.data.nbytes + self._csc.indices.nbytes + self._csc.indptr.nbytes)
         )
 
