@@ -1,0 +1,175 @@
+"""The leaderboard's text outputs: ``README.md`` (a table per dataset), ``results.csv`` and
+``results.json`` (schema-versioned, with provenance). Deterministic: sorted rows, no timestamps."""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+from typing import Any
+
+from lcdzoo.results import SCHEMA_VERSION
+
+#: Version of results.json / results.csv (bump when columns change meaning).
+LEADERBOARD_SCHEMA_VERSION = 1
+
+
+def fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def fmt_bytes(n: float | None) -> str:
+    if n is None:
+        return "-"
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n:.0f} B"
+
+
+def fmt_ms(value: float | None) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.2f}" if value < 100 else f"{value:.0f}"
+
+
+def budget_cell(r: dict[str, Any]) -> str:
+    p95 = r.get("total_ms_p95")
+    if p95 is None:
+        return "-"
+    verdict = "within" if r.get("within_budget_p95") else "OVER"
+    return f"{fmt_ms(p95)} ({verdict} {r['budget_ms']:.0f})"
+
+
+def columns(ks: list[int]) -> list[tuple[str, str, Any]]:
+    """(heading, tooltip, cell function) of the human tables (README and HTML)."""
+    kmax = max(ks) if ks else None
+    kmin = min(ks) if ks else None
+    cols: list[tuple[str, str, Any]] = [
+        ("descriptor", "registered descriptor name", lambda r: r["descriptor"]),
+        ("index", "registered index name", lambda r: r["index"]),
+        ("filter", "post-retrieval filter", lambda r: r["filter"]),
+    ]
+    for k in ks:
+        cols.append((f"AP@{k}", f"average precision of the Fine-Grained Top-{k} PR curve (recall over sum |G(q)|)",
+                     lambda r, k=k: fmt(r.get(f"ap@{k}"))))
+    cols += [
+        (f"maxR@100%P (K={kmin})", "maximum recall at 100 % precision, Top-1 curve",
+         lambda r: fmt(r.get(f"max_recall_100p@{kmin}"))),
+        (f"R@{kmin}", "per-query Recall@N: share of queries with a loop with a true frame among the first N",
+         lambda r: fmt(r.get(f"recall_at_n@{kmin}"))),
+        (f"R@{kmax}", "per-query Recall@N at the largest K", lambda r: fmt(r.get(f"recall_at_n@{kmax}"))),
+        ("encode ms p50/p95", "encoding time per keyframe after warm-up",
+         lambda r: f"{fmt_ms(r['encode_ms_p50'])} / {fmt_ms(r['encode_ms_p95'])}"),
+        ("retrieve ms p50/p95", "retrieval time per query keyframe",
+         lambda r: f"{fmt_ms(r['retrieve_ms_p50'])} / {fmt_ms(r['retrieve_ms_p95'])}"),
+        ("ms/keyframe p95 vs budget", "T = encode + retrieve, p95, against the 100 ms real-time budget", budget_cell),
+        ("bytes/frame", "bytes of one stored descriptor", lambda r: fmt_bytes(r["descriptor_bytes"])),
+        ("index memory", "memory the index holds after the whole sequence", lambda r: fmt_bytes(r["index_memory_bytes"])),
+        ("fitted on", "what the descriptor was fitted on", lambda r: r["fitted_on"]),
+        ("weights", "weights or vocabulary the descriptor used", lambda r: r["weights"]),
+        ("device", "where encoding ran", lambda r: r["device"]),
+    ]
+    return cols
+
+
+def sort_value(heading: str, r: dict[str, Any], ks: list[int]) -> Any:
+    """The number a column sorts by in the HTML table (None: sort as text)."""
+    kmin, kmax = (min(ks), max(ks)) if ks else (None, None)
+    if heading.startswith("AP@"):
+        return r.get(f"ap@{heading[3:]}")
+    return {
+        f"maxR@100%P (K={kmin})": r.get(f"max_recall_100p@{kmin}"),
+        f"R@{kmin}": r.get(f"recall_at_n@{kmin}"),
+        f"R@{kmax}": r.get(f"recall_at_n@{kmax}"),
+        "encode ms p50/p95": r.get("encode_ms_p50"),
+        "retrieve ms p50/p95": r.get("retrieve_ms_p50"),
+        "ms/keyframe p95 vs budget": r.get("total_ms_p95"),
+        "bytes/frame": r.get("descriptor_bytes"),
+        "index memory": r.get("index_memory_bytes"),
+    }.get(heading)
+
+
+def md_cell(text: Any) -> str:
+    """Escape a value for a Markdown table cell (Markdown renders inline HTML, so escape it too)."""
+    return html.escape(str(text), quote=False).replace("|", "\\|").replace("\n", " ")
+
+
+def dataset_facts(rows: list[dict[str, Any]]) -> str:
+    facts = sorted({(r["n_frames"], r["n_queries"], r["n_queries_with_loop"], r["n_gt_pairs"]) for r in rows})
+    return "; ".join(f"{a} keyframes, {b} queries, {c} with a loop, {d} ground-truth pairs" for a, b, c, d in facts)
+
+
+def markdown_table(rows: list[dict[str, Any]], ks: list[int]) -> str:
+    cols = columns(ks)
+    lines = ["| " + " | ".join(md_cell(h) for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join(md_cell(f(r)) for _, _, f in cols) + " |")
+    return "\n".join(lines)
+
+
+def readme(ks: list[int], groups: dict[str, list[dict[str, Any]]], plots: dict[str, list[str]],
+           make_runs: str | None) -> str:
+    out = [
+        "# lcdzoo leaderboard",
+        "",
+        "Generated by `python -m lcdzoo.leaderboard publish` from the result files in `runs/`; do not edit it by",
+        "hand: `python -m lcdzoo.leaderboard check` (run by CI) regenerates everything and fails on any difference.",
+        "Open [`index.html`](index.html) for the sortable page; `results.csv` and `results.json` hold every",
+        "column with its provenance (git revision, package versions, machine, config hash, file digests).",
+        "",
+        "Protocol (see the repository README): the causal stream (encode frame t, search frames before",
+        "t - 100 with the exclusion inside the search, add t); AP@K is the area under the paper's",
+        "Fine-Grained Top-K PR curve, whose recall counts every ground-truth frame (Σ|G(q)|), so compare",
+        "methods at the same K; R@N is the per-query Recall@N over the queries with a loop; times are",
+        "milliseconds per keyframe after warm-up, on the device named in the row.",
+        "",
+    ]
+    for dataset, rows in groups.items():
+        out += [f"## {md_cell(dataset)}", "", dataset_facts(rows), "", markdown_table(rows, ks), ""]
+        for p in plots.get(dataset, []):
+            out += [f"![{md_cell(dataset)}: {p.split('_')[-1].removesuffix('.png')}]({p})", ""]
+    out += ["## Runs and their commands", "", "| run | command | config hash | git commit | machine |", "|---|---|---|---|---|"]
+    for rows in groups.values():
+        for r in sorted(rows, key=lambda r: r["run"]):
+            commit = (r["git_commit"] or "-")[:10] + (" (dirty)" if r["git_dirty"] else "")
+            out.append(f"| {md_cell(r['run'])} | `{md_cell(r['command'])}` | {r['config_hash']} | {md_cell(commit)} | "
+                       f"{md_cell(r['machine'])}, {md_cell(r['cpu'])} |")
+    out.append("")
+    if make_runs is not None:
+        out += ["## How these runs were made", "", "`leaderboard/make_runs.sh`, from the repository root:", "",
+                "```bash", make_runs.rstrip("\n"), "```", ""]
+    return "\n".join(out)
+
+
+def flat_rows(groups: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    return [r for rows in groups.values() for r in rows]
+
+
+def results_json(ks: list[int], groups: dict[str, list[dict[str, Any]]]) -> str:
+    doc = {
+        "schema_version": LEADERBOARD_SCHEMA_VERSION,
+        "metrics_schema_version": SCHEMA_VERSION,
+        "k": ks,
+        "datasets": list(groups),
+        "runs": flat_rows(groups),
+    }
+    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+
+
+def results_csv(groups: dict[str, list[dict[str, Any]]]) -> str:
+    rows = flat_rows(groups)
+    header = ["schema_version"] + (list(rows[0]) if rows else [])
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for r in rows:
+        writer.writerow([LEADERBOARD_SCHEMA_VERSION] + ["" if r[c] is None else r[c] for c in header[1:]])
+    return buf.getvalue()

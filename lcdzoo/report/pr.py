@@ -1,0 +1,92 @@
+"""Fine-Grained Top-K precision-recall curves with methods overlaid (the paper's Fig. 7-10).
+
+Each curve is the run's own (metrics.json, one point per distinct score, thinned for storage);
+the legend gives the AP and the maximum recall at 100 % precision that the run computed on every
+point. Recall's denominator is Σ|G(q)|, so a Top-1 curve ends far below recall 1 when queries
+have several ground-truth frames; the x axis therefore spans only the recall reached.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from lcdzoo.report.style import figure_context, line_style, save
+
+
+def method_label(metrics: dict[str, Any], with_dataset: bool = False) -> str:
+    """``descriptor + index`` (and the filter, the dataset when runs mix datasets)."""
+    label = f"{metrics['descriptor']} + {metrics['index']}"
+    if metrics.get("filter") not in (None, "none"):
+        label += f" ({metrics['filter']})"
+    return f"{label} on {metrics['dataset']}" if with_dataset else label
+
+
+def _draw(ax: Any, runs: list[dict[str, Any]], k: str, labels: list[str], stats: bool = True) -> float:
+    """Draw every run's Top-k curve into ``ax``; returns the largest recall drawn."""
+    reach = 0.0
+    for i, (m, label) in enumerate(zip(runs, labels)):
+        s = m["top_k"].get(k)
+        if s is None:
+            continue
+        c = s["curve"]
+        if not c["recall"]:
+            continue
+        ap = "-" if s["ap"] is None else f"{s['ap']:.3f}"
+        r100 = "-" if s["max_recall_at_100p"] is None else f"{s['max_recall_at_100p']:.3f}"
+        text = f"{label}  (AP {ap}, R@100%P {r100})" if stats else label
+        ax.plot(c["recall"], c["precision"], linewidth=1.4, label=text, **line_style(i))
+        reach = max(reach, max(c["recall"]))
+    return reach
+
+
+def _decorate(ax: Any, k: str, reach: float, dataset: str | None) -> None:
+    ax.set_xlim(0, min(1.0, max(reach * 1.05, 0.05)))
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall (TP / Σ|G(q)|)")
+    ax.set_ylabel("precision")
+    ax.set_title(f"Fine-grained Top-{k} PR curve" + (f", {dataset}" if dataset else ""))
+
+
+def _datasets(runs: list[dict[str, Any]]) -> str:
+    names = sorted({m["dataset"] for m in runs})
+    return ", ".join(names)
+
+
+def ks_of(runs: list[dict[str, Any]]) -> list[str]:
+    return sorted({k for m in runs for k in m["top_k"]}, key=int)
+
+
+def plot_pr_grid(runs: list[dict[str, Any]], path: Path) -> Path:
+    """All K in one figure (2 columns), one legend below: the leaderboard's per-dataset plot."""
+    ks = ks_of(runs)
+    mixed = len({m["dataset"] for m in runs}) > 1
+    labels = [method_label(m, mixed) for m in runs]
+    cols = 2 if len(ks) > 1 else 1
+    rows = (len(ks) + cols - 1) // cols
+    with figure_context() as plt:
+        fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows + 0.3 * len(runs) + 0.4), squeeze=False)
+        for ax, k in zip(axes.flat, ks):
+            reach = _draw(ax, runs, k, labels, stats=False)
+            _decorate(ax, k, reach, None)
+        fig.suptitle(_datasets(runs), fontsize=11)
+        for ax in list(axes.flat)[len(ks):]:
+            ax.set_visible(False)
+        handles, texts = axes.flat[0].get_legend_handles_labels()
+        fig.legend(handles, texts, loc="lower center", ncol=min(2, len(texts)), frameon=False)
+        legend_rows = (len(labels) + 1) // 2
+        fig.tight_layout(rect=(0, min(0.45, 0.035 * legend_rows + 0.02), 1, 1))
+        return save(fig, path)
+
+
+def plot_pr(runs: list[dict[str, Any]], k: str, path: Path) -> Path:
+    """One figure per K, legend with AP and R@100%P inside: the paper's Fig. 7-10."""
+    mixed = len({m["dataset"] for m in runs}) > 1
+    labels = [method_label(m, mixed) for m in runs]
+    with figure_context() as plt:
+        fig, ax = plt.subplots(figsize=(6.0, 4.2 + 0.18 * len(runs)))
+        reach = _draw(ax, runs, k, labels)
+        _decorate(ax, k, reach, _datasets(runs))
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1, frameon=False)
+        fig.tight_layout()
+        return save(fig, path)

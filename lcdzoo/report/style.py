@@ -1,0 +1,66 @@
+"""One plotting style and a deterministic ``savefig`` for every lcdzoo figure.
+
+The style is fixed here rather than read from the user's matplotlibrc, and PNG files carry no
+``Software`` or date metadata, so the same data gives the same bytes (``leaderboard check``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from lcdzoo.atomic import write_atomic
+
+RC = {
+    "figure.dpi": 100,
+    "savefig.dpi": 110,
+    "font.family": "DejaVu Sans",
+    "font.size": 9,
+    "axes.titlesize": 10,
+    "axes.labelsize": 9,
+    "legend.fontsize": 8,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "svg.hashsalt": "lcdzoo",
+    "path.simplify": True,
+}
+
+# Colour-blind-safe qualitative colours (Okabe-Ito), then line styles, so 8+ methods stay apart.
+COLOURS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000", "#F0E442")
+LINESTYLES = ("-", "--", "-.", ":")
+TRUE_COLOUR = "#009E73"
+FALSE_COLOUR = "#D55E00"
+
+
+def line_style(i: int) -> dict[str, Any]:
+    """Colour and line style of the i-th method: colours first, then styles."""
+    return {"color": COLOURS[i % len(COLOURS)], "linestyle": LINESTYLES[(i // len(COLOURS)) % len(LINESTYLES)]}
+
+
+@contextlib.contextmanager
+def figure_context() -> Iterator[Any]:
+    """matplotlib with the Agg backend and lcdzoo's style, independent of the user's settings."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    with plt.style.context("default"), matplotlib.rc_context(RC):
+        yield plt
+
+
+def save(fig: Any, path: Path) -> Path:
+    """Write ``fig`` atomically as PNG (or SVG) without metadata that would change between runs."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    metadata = {"Software": None} if fmt == "png" else {"Date": None, "Creator": None}
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format=fmt, metadata=metadata))
+    plt.close(fig)
+    return path
