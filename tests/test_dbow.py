@@ -336,3 +336,56 @@ def test_registry_rejects_incompatible_combinations():
         registry.check_compatible("thumbnail", "inverted_file")
     part = registry.get("index", "inverted_file").create({"scoring": "chi_square"})
     assert isinstance(part, InvertedFile) and part.scoring == "chi_square"
+
+
+# --- with the core's runner ------------------------------------------------------------------------
+@pytest.mark.parametrize("buffer_rows", [8, 1000])
+def test_stream_equals_batch_with_dbow(tmp_path, monkeypatch, buffer_rows):
+    from lcdzoo.config import EvalConfig
+    from lcdzoo.registry import build_registry
+    from lcdzoo.runner import Stream, select_keyframes
+
+    monkeypatch.setenv("LCDZOO_CACHE", str(tmp_path))
+    registry = build_registry()
+    dspec, ispec = registry.get("descriptor", "dbow"), registry.get("index", "inverted_file")
+    seq = GardensPoint(range(0, 200, 5))
+    descriptor = dspec.create({"n_features": 300, "k": 5, "depth": 3, "max_training_images": 8})
+    descriptor.fit(GardensPoint(range(0, 200, 25), side="day_right"))
+    runs = []
+    for mode in ("stream", "batch"):
+        ev = EvalConfig(top_k=[1, 5], exclusion=4, warmup_frames=0, progress=False, mode=mode, batch_size=6)
+        stream = Stream(seq, descriptor, ispec.create({"buffer_rows": buffer_rows}), dspec, ispec, ev)
+        runs.append(stream.run(select_keyframes(len(seq), ev)).candidates)
+    a, b = runs
+    np.testing.assert_array_equal(a.query, b.query)
+    np.testing.assert_array_equal(a.ids, b.ids)
+    np.testing.assert_array_equal(a.scores, b.scores)
+    assert np.all(a.ids[:, 0] >= 0) and np.all(a.ids < a.query[:, None] - 4)
+
+
+@pytest.mark.slow
+def test_command_line_on_gardens_point(tmp_path):
+    """The main job with dbow + inverted_file writes the core's files; the traverses' loops are found."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from tests.helpers import REPO
+
+    need_shared("gardens_point", "day_left")
+    need_shared("nordland", "summer")  # Gardens Point's training split
+    out = tmp_path / "run"
+    env = {**os.environ, "LCDZOO_CACHE": str(tmp_path / "cache")}
+    args = ["descriptor=dbow", "index=inverted_file", "dataset=gardens_point", "descriptor.n_features=500",
+            "descriptor.k=8", "descriptor.depth=4", "descriptor.max_training_images=200", "eval.progress=false",
+            f"hydra.run.dir={out}"]
+    run = subprocess.run([sys.executable, "-m", "lcdzoo", *args], capture_output=True, text=True, timeout=600, cwd=REPO, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    for name in ("config.yaml", "candidates.parquet", "ground_truth.parquet", "timings.parquet", "metrics.json"):
+        assert (out / name).is_file(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["descriptor"] == "dbow" and metrics["index"] == "inverted_file" and metrics["n_frames"] == 400
+    assert metrics["descriptor_info"]["vocabulary"]["k"] == 8
+    # right-side frame i revisits left-side frame i (+-2): Recall@25 far above chance (~25/300)
+    assert metrics["recall_at_n"]["25"] > 0.3
