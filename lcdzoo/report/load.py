@@ -1,0 +1,119 @@
+"""Reading a run directory for the report: metrics (validated), config, candidates, ground truth,
+timings, and, when the dataset is still where the run read it, the sequence itself."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lcdzoo.errors import LcdzooError
+from lcdzoo.leaderboard.collect import base_name
+from lcdzoo.leaderboard.schema import ResultError, load_metrics
+
+
+@dataclass
+class RunData:
+    """One run's result files; optional parts are None when the run folder lacks them."""
+
+    path: Path
+    name: str
+    metrics: dict[str, Any]
+    config: dict[str, Any]
+    candidates: dict[str, np.ndarray] | None = None  # query, rank, candidate, score, accepted
+    gt_query: np.ndarray | None = None
+    gt_match: np.ndarray | None = None
+    timings: dict[str, np.ndarray] | None = None  # frame, decode_ms, encode_ms, retrieve_ms
+    missing: list[str] = field(default_factory=list)
+
+    def gt_keys(self) -> np.ndarray:
+        n = self.n_keys
+        return np.unique(self.gt_query * n + self.gt_match)
+
+    @property
+    def n_keys(self) -> np.int64:
+        return np.int64(self.metrics.get("n_sequence_frames", self.metrics["n_frames"]) + 1)
+
+    def is_true(self, query: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+        """Whether each (query, candidate) pair is in G."""
+        return np.isin(np.asarray(query, np.int64) * self.n_keys + np.asarray(candidate, np.int64), self.gt_keys())
+
+
+def _parquet(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for damaged files
+        raise ResultError(f"{path}: not a readable Parquet file ({exc}); rerun the experiment.") from None
+    absent = [c for c in columns if c not in table.column_names]
+    if absent:
+        raise ResultError(f"{path}: lacks the columns {absent}; expected {list(columns)}.")
+    return {c: table.column(c).to_numpy() for c in columns}
+
+
+def load_run(path: Path) -> RunData:
+    """Load what a run directory holds; metrics.json and config.yaml are required."""
+    import yaml
+
+    path = Path(path)
+    metrics = load_metrics(path / "metrics.json")
+    if not (path / "config.yaml").is_file():
+        raise ResultError(f"{path / 'config.yaml'}: missing; a complete lcdzoo run writes it before metrics.json.")
+    config = yaml.safe_load((path / "config.yaml").read_text()) or {}
+    run = RunData(path, base_name(metrics), metrics, config)
+    if (path / "candidates.parquet").is_file():
+        run.candidates = _parquet(path / "candidates.parquet", ("query", "rank", "candidate", "score", "accepted"))
+    else:
+        run.missing.append("candidates.parquet")
+    if (path / "ground_truth.parquet").is_file():
+        gt = _parquet(path / "ground_truth.parquet", ("query", "match"))
+        run.gt_query, run.gt_match = gt["query"].astype(np.int64), gt["match"].astype(np.int64)
+    else:
+        run.missing.append("ground_truth.parquet")
+    if (path / "timings.parquet").is_file():
+        run.timings = _parquet(path / "timings.parquet", ("frame", "decode_ms", "encode_ms", "retrieve_ms"))
+    else:
+        run.missing.append("timings.parquet")
+    return run
+
+
+def top1(run: RunData) -> dict[str, np.ndarray]:
+    """Each query's best candidate (rank 0): query, candidate, score, accepted, true."""
+    c = run.candidates
+    first = c["rank"] == 0
+    out = {k: np.asarray(v[first]) for k, v in c.items() if k != "rank"}
+    out["true"] = run.is_true(out["query"], out["candidate"])
+    return out
+
+
+def open_sequence(run: RunData) -> tuple[Any, str | None]:
+    """The run's dataset, built from its config through the registry, or (None, the reason)."""
+    from lcdzoo.registry import build_registry
+
+    dataset = run.config.get("dataset") or {}
+    try:
+        spec = build_registry().get("dataset", str(dataset.get("name")))
+        return spec.create(dataset), None
+    except LcdzooError as exc:
+        return None, f"the dataset cannot be opened ({exc})"
+    except (OSError, ValueError) as exc:
+        return None, f"the dataset cannot be opened ({exc})"
+
+
+def open_descriptor(run: RunData, sequence: Any) -> tuple[Any, Any]:
+    """The run's descriptor, fitted as the run fitted it (on the training split; cached on disk)."""
+    from lcdzoo.registry import build_registry
+
+    registry = build_registry()
+    dspec = registry.get("descriptor", str(run.config["descriptor"]["name"]))
+    descriptor = dspec.create(run.config["descriptor"])
+    if descriptor.needs_fit:
+        fit_on = (run.config.get("eval") or {}).get("fit_on", "training")
+        training = sequence.training_split() if fit_on == "training" else sequence
+        if training is None:
+            raise ResultError(f"{run.path}: descriptor '{dspec.name}' needs fitting but the dataset has no training split.")
+        descriptor.fit(training)
+    return descriptor, dspec
