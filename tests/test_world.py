@@ -212,3 +212,12 @@ def test_ray_caster_matches_brute_force():
         assert np.isfinite(t1).mean() > 0.5  # a street canyon: most columns see a facade
         fin = np.isfinite(t2)
         assert np.array_equal(np.isfinite(t1), fin) and np.allclose(t1[fin], t2[fin])
+
+
+def test_figures_command_writes_the_pngs(tmp_path):
+    from lcdzoo_world.figures import main
+
+    assert main(["--out", str(tmp_path), "--preset", "tiny"]) == 0
+    for name in ("world_trajectory.png", "world_contact_sheet.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
