@@ -62,7 +62,7 @@ class Renderer:
         self.ground_flat = town.ground.reshape(-1)
         self.ground_tint = np.array([1.0, 0.99, 0.96], np.float32)
         self.r0 = int(self.ground_rows[0])
-        town.style_floor32 = town.style_floor.astype(np.float32)
+        self.style_floor32 = town.style_floor.astype(np.float32)
         sky_rows = np.flatnonzero(self.vy <= 0)
         self.az_cols = np.arctan(self.xc)
         self.sky_elev = np.clip((-self.vy[sky_rows] * 2.2 * self.pano.shape[0]).astype(np.int32), 0, self.pano.shape[0] - 1)
@@ -163,7 +163,7 @@ class Renderer:
         u = t.u0[seg] + s * self.seg_len[seg]
         st = t.style[seg]
         bh = np.where(hit, t.height[seg], -1.0).astype(np.float32)
-        fh, gh = t.style_floor32[st, 0], t.style_floor32[st, 1]
+        fh, gh = self.style_floor32[st, 0], self.style_floor32[st, 1]
         hh = CAMERA_HEIGHT - self.vy32[:, None] * tw_f.astype(np.float32)[None, :]  # (h, w) wall height
         wall = (hh >= 0) & (hh < bh[None, :])
         up, gr = t.style_upper[st], t.style_ground[st]

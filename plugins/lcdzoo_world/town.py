@@ -16,7 +16,17 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from lcdzoo_world.textures import TPM, Atlas, Materials, make_car, make_sign, make_style, shop_name
+from lcdzoo_world.textures import (
+    TPM,
+    Atlas,
+    Materials,
+    make_car,
+    make_pole,
+    make_sign,
+    make_style,
+    make_tree,
+    shop_name,
+)
 
 ROAD_HALF = 5.5  # centre line to kerb: a 3.5 m driving lane and a 2 m parking strip per side
 FACADE = 8.5  # centre line to facade
@@ -257,8 +267,6 @@ def build_town(seed: int, grid: tuple[int, int], block: float, route: tuple, n_s
         car_size.append((side.shape[1] / TPM, rear.shape[1] / TPM, side.shape[0] / TPM))
     sign_rect = [atlas.add(s) for s in signs]
     rgb, alpha = atlas.build()
-
-    from lcdzoo_world.textures import make_pole, make_tree
 
     sprites = [make_tree(np.random.default_rng([seed, 5, t]), mat) for t in range(4)] + [make_pole()]
     ground, origin = _ground_map(streets, mat, np.random.default_rng([seed, 6]))
