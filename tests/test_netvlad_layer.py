@@ -119,3 +119,15 @@ def test_pca_dimension_is_clamped_to_the_training_size():
     assert max_pca_dim(1000, 64) == 64
     with pytest.raises(ValueError, match="not in"):
         fit_whitening(np.zeros((5, 30)), 5)
+
+
+def test_pca_drops_directions_without_variance():
+    # repeated vectors (a black tunnel, a stopped car) make the data rank-deficient: the whitening
+    # must keep only the directions that carry variance instead of dividing by ~0
+    rng = np.random.default_rng(5)
+    base = rng.normal(size=(4, 300))
+    x = np.concatenate([base, np.repeat(base[:1], 26, axis=0)]).astype(np.float32)  # 30 rows, rank 4
+    w = fit_whitening(x, max_pca_dim(*x.shape))
+    assert w.dim == 3  # 4 distinct points span 3 directions around their mean
+    y = x @ w.weight.T + w.bias
+    assert np.isfinite(y).all() and np.abs(y).max() < 1e3

@@ -335,10 +335,12 @@ class NetVLADDescriptor(Descriptor):
                     f"netvlad: PCA needs at least 2 training frames, '{training.name}' gives {len(vlad)}; "
                     "set descriptor.pca_dim=0 or use a larger training split"
                 )
-            if dim < c.pca_dim:
-                log.warning("netvlad: descriptor.pca_dim=%d clamped to %d (%d training frames, VLAD dimension %d)",
-                            c.pca_dim, dim, len(vlad), vlad.shape[1])
             whitening = fit_whitening(vlad, dim, whiten=c.whiten)
+            if whitening.dim < c.pca_dim:
+                log.warning("netvlad: descriptor.pca_dim=%d clamped to %d: %d training frames give at most %d "
+                            "principal directions, %d of them with non-negligible variance (VLAD dimension %d)",
+                            c.pca_dim, whitening.dim, len(vlad), dim, whitening.dim, vlad.shape[1])
+            dim = whitening.dim
             arrays.update(whiten_weight=whitening.weight, whiten_bias=whitening.bias, variances=whitening.variances)
             meta["pca_dim"] = dim
             meta["pca_dim_requested"] = c.pca_dim

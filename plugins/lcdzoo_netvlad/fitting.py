@@ -26,7 +26,7 @@ from lcdzoo.errors import ConfigError
 log = logging.getLogger("lcdzoo.netvlad")
 
 #: bumped when the fitting procedure changes, so that old cache entries are not reused
-FIT_VERSION = 1
+FIT_VERSION = 2
 #: above this, feature maps are computed twice instead of kept in memory between k-means and PCA
 MAP_MEMORY_BUDGET = 1 << 30
 
