@@ -4,7 +4,7 @@
 defaults:
   - descriptor: thumbnail   # thumbnail | netvlad | dbow | ... (`python -m lcdzoo.plugins`)
   - index: faiss_flat       # faiss_flat | inverted_file | ...
-  - dataset: nordland       # nordland | gardens_point | kitti | folder | traverses
+  - dataset: world          # world (generated, the default) | nordland | gardens_point | kitti | folder | traverses
   - eval: default           # the paper's protocol: 1.5 m, 0.3 rad, last 100 frames excluded
   - filter: none            # post-retrieval filter (none by default)
   - _self_
