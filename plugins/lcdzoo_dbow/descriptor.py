@@ -7,7 +7,8 @@ ids), are kept for geometric verification: :meth:`DBoW.last_features`.
 
 The vocabulary is trained by :meth:`DBoW.fit` on the dataset's training split (at most
 ``max_training_images`` frames, drawn with ``seed``), cached under ``cache_dir("dbow", key)`` with
-``key = content_key(settings, training identity)`` and reused by later runs; or loaded from a user
+``key = content_key(settings, training identity)`` (the split's name and length, the labels of the
+sampled frames, the pixel hashes of three of them) and reused by later runs; or loaded from a user
 file (``descriptor.vocabulary=/path/file.dbow``), in which case no fitting happens.
 """
 
@@ -112,12 +113,14 @@ class DBoW(Descriptor):
             )
         frames = self.training_frames(training)
         first, last = training.load(int(frames[0])), training.load(int(frames[-1]))
+        middle = training.load(int(frames[len(frames) // 2]))
+        # identity of the training data: not training.info(), which may hold volatile facts (cache
+        # folders, generation speed) that would defeat the cache
         identity = {
             "name": getattr(training, "name", type(training).__name__),
             "length": len(training),
-            "info": training.info(),
             "frames": [training.frame_label(int(i)) for i in frames],
-            "pixels": [frame_digest(first), frame_digest(last)],
+            "pixels": [frame_digest(first), frame_digest(middle), frame_digest(last)],
         }
         key = content_key(FORMAT_VERSION, self._settings(), identity)
         path = cache_dir("dbow", key) / "vocabulary.dbow"
