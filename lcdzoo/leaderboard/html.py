@@ -24,6 +24,7 @@ th[aria-sort=ascending]::after { content: " \\25B2"; } th[aria-sort=descending]:
 tr:nth-child(even) td { background: #fafafa; }
 .over { color: #b00; font-weight: bold; }
 img { max-width: 100%; border: 1px solid #eee; margin: .4rem 0; display: block; }
+.wide { overflow-x: auto; }
 .facts, .note { color: #555; font-size: 14px; } code { font-size: 12px; }
 """
 
@@ -72,8 +73,8 @@ def _table(dataset: str, rows: list[dict[str, Any]], ks: list[int]) -> str:
                 klass += " over"
             cells.append(f'<td class="{klass}" data-sort="{e(sort)}">{e(f(r))}</td>')
         body.append(f'<tr data-run="{e(r["run"])}">' + "".join(cells) + "</tr>")
-    return (f'<table class="sortable" data-dataset="{e(dataset)}"><thead><tr>{head}</tr></thead>'
-            f"<tbody>\n" + "\n".join(body) + "\n</tbody></table>")
+    return (f'<div class="wide"><table class="sortable" data-dataset="{e(dataset)}"><thead><tr>{head}</tr></thead>'
+            f"<tbody>\n" + "\n".join(body) + "\n</tbody></table></div>")
 
 
 def page(ks: list[int], groups: dict[str, list[dict[str, Any]]], plots: dict[str, list[str]]) -> str:

@@ -19,7 +19,8 @@ def method_label(metrics: dict[str, Any], with_dataset: bool = False) -> str:
     label = f"{metrics['descriptor']} + {metrics['index']}"
     if metrics.get("filter") not in (None, "none"):
         label += f" ({metrics['filter']})"
-    return f"{label} on {metrics['dataset']}" if with_dataset else label
+    label = f"{label} on {metrics['dataset']}" if with_dataset else label
+    return label.replace("$", r"\$")  # a name is text, never matplotlib mathtext
 
 
 def _draw(ax: Any, runs: list[dict[str, Any]], k: str, labels: list[str], stats: bool = True) -> float:
