@@ -109,7 +109,7 @@ class Vocabulary:
             self.level[1:] = self.level[self.parent[1:]] + 1
         self._packed = pack(self.descriptors)
         self._digest: str | None = None
-        self._tables: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._tables: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # --- properties -------------------------------------------------------------------------
     @property
@@ -128,20 +128,22 @@ class Vocabulary:
         return self._digest
 
     # --- transform --------------------------------------------------------------------------
-    def _descent_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Children table where a leaf leads to itself and a missing child to a penalised sentinel.
+    def _descent_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per inner node, its children's ids, packed descriptors and penalties, stored contiguously.
 
-        Every feature then takes exactly ``depth`` steps with no per-level filtering.
+        Gathering a node's ``k`` children is then one contiguous read instead of ``k`` random
+        ones; a missing child is a zero descriptor with a penalty above any Hamming distance.
         """
         if self._tables is None:
-            n = self.n_nodes
-            table = np.where(self.children >= 0, self.children, n).astype(np.int32)
-            leaves = self.n_children == 0
-            table[leaves, 0] = np.flatnonzero(leaves)
-            packed = np.concatenate([self._packed, np.zeros((1, self._packed.shape[1]), np.uint64)])
-            penalty = np.zeros(n + 1, np.int16)  # 1024 > any Hamming distance of 256 bits
-            penalty[n] = 1024
-            self._tables = (table, packed, penalty)
+            inner = np.flatnonzero(self.n_children > 0)
+            row = np.full(self.n_nodes, -1, np.int32)
+            row[inner] = np.arange(len(inner), dtype=np.int32)
+            kids = self.children[inner]
+            missing = kids < 0
+            desc = self._packed[np.where(missing, 0, kids)]
+            desc[missing] = 0
+            penalty = np.where(missing, 1024, 0).astype(np.int16)  # 1024 > any distance of 256 bits
+            self._tables = (row, np.ascontiguousarray(kids), np.ascontiguousarray(desc), penalty)
         return self._tables
 
     def descend(self, descriptors: np.ndarray, level: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -150,24 +152,36 @@ class Vocabulary:
         The node at ``level`` is the ancestor of the leaf at that depth (the leaf itself when the
         leaf is shallower; the root for ``level <= 0``): DBoW2's direct-index node.
         """
-        table, packed, penalty = self._descent_tables()
+        row_of, kids, desc, penalty = self._descent_tables()
         q = pack(descriptors)[:, None, :]
         n = q.shape[0]
         node = np.zeros(n, np.int32)
         at_level = node
-        rows = np.arange(n)
         for step in range(1, self.depth + 1):
-            ch = table[node]
-            bits = np.bitwise_count(packed[ch] ^ q)  # (n, k, 4) uint8; summed by hand: much faster than .sum
-            dist = penalty[ch]
-            for j in range(bits.shape[2]):
-                dist += bits[..., j]
-            node = ch[rows, np.argmin(dist, axis=1)]
+            rows = row_of[node]
+            if rows.min(initial=0) < 0:  # some features reached a leaf above the last level
+                active = np.flatnonzero(rows >= 0)
+                if active.size == 0:
+                    break
+                node = node.copy()
+                node[active] = self._step(rows[active], q[active], kids, desc, penalty)
+            else:
+                node = self._step(rows, q, kids, desc, penalty)
             if step == level:
                 at_level = node
-        if level >= self.depth:
+        if level >= self.depth or level > self.level.max(initial=0):
             at_level = node
+        elif level > 0:
+            at_level = np.where(self.level[node] < level, node, at_level)
         return node, at_level
+
+    @staticmethod
+    def _step(rows: np.ndarray, q: np.ndarray, kids: np.ndarray, desc: np.ndarray, penalty: np.ndarray) -> np.ndarray:
+        bits = np.bitwise_count(desc[rows] ^ q)  # (n, k, 4) uint8; summed by hand: much faster than .sum
+        dist = penalty[rows]
+        for j in range(bits.shape[2]):
+            dist += bits[..., j]
+        return kids[rows, np.argmin(dist, axis=1)]
 
     def transform(self, descriptors: np.ndarray, level: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Features to a bag-of-words vector: ``(word ids, weights)`` sorted by word, L1-normalised.
