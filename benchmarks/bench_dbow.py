@@ -15,6 +15,7 @@ posting-list lengths follow what real images give; queries are real frames.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -29,6 +30,7 @@ from lcdzoo_dbow.vocabulary import Vocabulary, train
 
 from lcdzoo.config import data_root
 
+START = time.perf_counter()
 CPU: list[float] = []  # CPU seconds of the calls timed by `timed` since the last `ms`
 
 
@@ -68,7 +70,6 @@ def main() -> int:
     ap.add_argument("--database", type=int, default=20000)
     ap.add_argument("--queries", type=int, default=100)
     args = ap.parse_args()
-    import os
     import platform
 
     from lcdzoo.threads import limit_threads
@@ -156,9 +157,14 @@ def run(args: argparse.Namespace) -> int:
     for scoring in ("l1", "dot_product"):
         index = InvertedFile(InvertedFileConfig(scoring=scoring))
         t0 = time.perf_counter()
-        for j in range(args.database):
-            index.add(db[j : j + 1])
+        if scoring == "l1":  # the stream adds one image at a time
+            for j in range(args.database):
+                index.add(db[j : j + 1])
+        else:
+            for j in range(0, args.database, 256):
+                index.add(db[j : j + 256])
         add_s = time.perf_counter() - t0
+        add = f"; streamed add {add_s / args.database * 1e3:.3f} ms/image (amortised)" if scoring == "l1" else ""
         for j in range(5):
             index.search(queries[j : j + 1], 10, args.database)
         CPU.clear()
@@ -168,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
             t.append(dt)
             out.append(i[0])
         results[scoring] = (np.median(t), out)
-        print(f"  query ({scoring:11s})   {ms(t)}  (target <= 5 ms); streamed add {add_s / args.database * 1e3:.3f} ms/image")
+        print(f"  query ({scoring:11s})   {ms(t)}  (target <= 5 ms){add}")
     # --- brute force on the same data ---------------------------------------------------------
     touched = np.diff(db.tocsc().indptr)
     per_query = [int(touched[queries.indices[queries.indptr[j] : queries.indptr[j + 1]]].sum()) for j in range(args.queries)]
@@ -179,11 +185,19 @@ def run(args: argparse.Namespace) -> int:
     for j in range(args.queries):
         q = queries[j : j + 1].astype(np.float64)
         t0 = time.perf_counter()
-        s = np.asarray((dbc @ q.T).todense()).ravel()
+        dense_q = np.zeros(vocab.n_words)
+        dense_q[q.indices] = q.data
+        s = dbc @ dense_q  # compiled CSR matrix-vector product over every stored weight
         _, ids = top_k(s, 10)
         t.append(time.perf_counter() - t0)
         agree += set(ids.tolist()) == set(results["dot_product"][1][j].tolist())
     bf = np.median(t)
+    t_ss = []
+    for j in range(min(args.queries, 20)):
+        q = queries[j : j + 1].astype(np.float64)
+        t0 = time.perf_counter()
+        top_k(np.asarray((dbc @ q.T).todense()).ravel(), 10)  # sparse x sparse product
+        t_ss.append(time.perf_counter() - t0)
     t_l1 = []
     for j in range(min(args.queries, 20)):
         q = queries[j : j + 1].astype(np.float64)
@@ -194,12 +208,14 @@ def run(args: argparse.Namespace) -> int:
                         np.minimum(dense_q[dbc.indices], dbc.data), minlength=dbc.shape[0])
         top_k(s, 10)
         t_l1.append(time.perf_counter() - t0)
-    print(f"  brute force scipy sparse product db @ q.T + top-10   {ms(t)}  (same top-10 as the inverted file's "
+    print(f"  brute force scipy CSR db @ dense q + top-10          {ms(t)}  (same top-10 as the inverted file's "
           f"dot product for {agree}/{args.queries} queries)")
+    print(f"  brute force scipy sparse x sparse db @ q.T + top-10  {ms(t_ss)}")
     print(f"  brute force L1 over every stored weight (numpy)        {ms(t_l1)}")
-    print(f"  ratio inverted file / sparse product: L1 {results['l1'][0] / bf:.3f}, dot product "
+    print(f"  ratio inverted file / brute-force CSR product: L1 {results['l1'][0] / bf:.3f}, dot product "
           f"{results['dot_product'][0] / bf:.3f}  (p50 times; < 1 means the inverted file is faster)")
     print(f"  ratio inverted file L1 / brute-force L1: {results['l1'][0] / np.median(t_l1):.3f}")
+    print(f"\nbenchmark wall time {time.perf_counter() - START:.0f} s; load average {os.getloadavg()[0]:.1f} at the end")
     return 0
 
 

@@ -317,6 +317,14 @@ def test_tiny_frames_are_enlarged_for_orb():
     assert f.keypoints[:, 0].max() < 64 and f.keypoints[:, 1].max() < 32  # original pixels
 
 
+def test_user_vocabulary_file_needs_no_fit(tiny_vocab, tmp_path):
+    path = tiny_vocab.save(tmp_path / "mine.dbow")
+    dbow = DBoW(DBoWConfig(name="dbow", vocabulary=str(path)))
+    assert not dbow.needs_fit
+    assert dbow.info()["vocabulary"]["sha256"] == tiny_vocab.content_hash
+    assert dbow.encode([np.zeros((50, 50), np.uint8)]).shape == (1, tiny_vocab.n_words)
+
+
 def test_fit_without_training_split_says_what_to_do():
     with pytest.raises(LcdzooError, match="descriptor.vocabulary"):
         DBoW(DBoWConfig(name="dbow")).fit(None)
