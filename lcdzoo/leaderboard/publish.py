@@ -57,6 +57,22 @@ def publish(run_dirs: list[Path], root: Path) -> list[str]:
     return names
 
 
+def _version_hint(root: Path) -> str:
+    """Plots are byte-exact only with the matplotlib that drew them: say so when it changed."""
+    import json
+
+    import matplotlib
+
+    try:
+        committed = json.loads((root / "results.json").read_text())["generated_with"]["matplotlib"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    if committed == matplotlib.__version__:
+        return ""
+    return (f"\nNote: the committed plots were drawn with matplotlib {committed}, this is {matplotlib.__version__}; "
+            "plots differ between matplotlib versions, so publish again with the pinned environment.")
+
+
 def check(root: Path) -> list[str]:
     """Regenerate into a temporary folder; raise CheckError listing every file that differs."""
     root = Path(root)
@@ -69,10 +85,11 @@ def check(root: Path) -> list[str]:
         problems += [f"{p}: differs from what publish makes from runs/" for p in made
                      if p in present and not filecmp.cmp(root / p, Path(tmp) / p, shallow=False)]
     if problems:
+        hint = _version_hint(root)
         raise CheckError(
             f"{root} is not what `python -m lcdzoo.leaderboard publish` makes from its runs/:\n  "
             + "\n  ".join(problems)
             + "\nA generated file or a committed result was edited by hand. Regenerate with "
-            "`python -m lcdzoo.leaderboard publish` (or restore the result files) and commit."
+            "`python -m lcdzoo.leaderboard publish` (or restore the result files) and commit." + hint
         )
     return made

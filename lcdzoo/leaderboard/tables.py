@@ -153,11 +153,18 @@ def flat_rows(groups: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     return [r for rows in groups.values() for r in rows]
 
 
+def _matplotlib_version() -> str:
+    import matplotlib
+
+    return matplotlib.__version__
+
+
 def results_json(ks: list[int], groups: dict[str, list[dict[str, Any]]]) -> str:
     doc = {
         "schema_version": LEADERBOARD_SCHEMA_VERSION,
         "metrics_schema_version": SCHEMA_VERSION,
         "k": ks,
+        "generated_with": {"matplotlib": _matplotlib_version()},  # the plots' bytes depend on it
         "datasets": list(groups),
         "runs": flat_rows(groups),
     }
