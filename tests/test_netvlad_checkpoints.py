@@ -22,6 +22,11 @@ from lcdzoo_netvlad.errors import CheckpointError
 K, C, SIZE = 4, 512, (64, 48)  # clusters, VGG16 conv5 channels, input width x height (multiples of 16)
 
 
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("LCDZOO_CACHE", str(tmp_path / "cache"))  # ONNX exports go there, not ~/.cache
+
+
 @pytest.fixture(scope="module")
 def weights():
     torch.manual_seed(0)

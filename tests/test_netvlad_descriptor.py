@@ -146,6 +146,18 @@ def test_one_at_a_time_equals_batches(shared_cache, training, queries):
     assert len(d.info()["input_sizes"]) == 1  # half-size frames resize to the same long side
 
 
+def test_onnxruntime_and_torch_runtimes_agree(shared_cache, training, queries):
+    ort, eager = _make(runtime="onnxruntime"), _make(runtime="torch")
+    assert ort.info()["runtime"] == "onnxruntime" and eager.info()["runtime"] == "torch"
+    assert eager.info()["channels_last"] and not ort.info()["channels_last"]
+    ort.fit(training)
+    eager.fit(training)  # the same fitted state (the key does not depend on the runtime)
+    np.testing.assert_allclose(ort.encode(queries), eager.encode(queries), atol=1e-4)
+    nchw = _make(runtime="torch", channels_last=False)
+    nchw.fit(training)
+    np.testing.assert_allclose(nchw.encode(queries), eager.encode(queries), atol=1e-4)
+
+
 def test_grey_images_and_bad_inputs(shared_cache, training, queries):
     d = _make()
     d.fit(training)
@@ -177,3 +189,5 @@ def test_config_errors_name_the_field():
         _make(clusters=0)
     with pytest.raises(ConfigError, match="float16 needs a CUDA"):
         _make(dtype="float16")
+    with pytest.raises(ConfigError, match="runtime=onnxruntime runs float32"):
+        _make(runtime="onnxruntime", dtype="bfloat16")

@@ -20,6 +20,11 @@ class NetVLADConfig(PartConfig):
     ``long_side`` pixels (up or down), then round both sides to a multiple of the backbone stride;
     ``size=[w, h]`` instead forces a fixed size; ``long_side=0`` and ``size=[]`` keep the native
     size (rounded to the stride).
+
+    Runtime: ``auto`` runs the backbone with ONNX Runtime on the CPU (about 3x faster than
+    PyTorch's eager CPU kernels here, see ``benchmarks/bench_encode.py``) when it is installed and
+    ``dtype=float32`` and ``compile=false``; otherwise with PyTorch (always on CUDA).
+    ``dtype``, ``channels_last`` and ``compile`` apply to the PyTorch runtime.
     """
 
     backbone: str = "efficientnet_lite0"  # "efficientnet_lite0" or "vgg16"
@@ -33,6 +38,7 @@ class NetVLADConfig(PartConfig):
     size: list[int] = field(default_factory=list)  # fixed [width, height]; overrides long_side
     batch_size: int = 8  # images per forward pass
     device: str = "auto"  # "auto" (CUDA when available), "cpu", "cuda", "cuda:1"
+    runtime: str = "auto"  # backbone runtime: "torch", "onnxruntime" (CPU), "auto" (see below)
     dtype: str = "float32"  # backbone compute dtype: "float32", "bfloat16", "float16" (CUDA only)
     threads: int = 0  # torch intra-op threads on the CPU (0: keep the current setting)
     channels_last: bool = True  # NHWC memory format (about 2x faster on CPU for Lite0)

@@ -7,8 +7,9 @@ NetVLAD checkpoint (Pitts30k), the trained layer (and whitening, when the checkp
 used as they are: the paper's configuration.
 
 Inference runs under ``torch.inference_mode`` in batches of ``batch_size`` images of equal input
-size, on the device chosen by ``device`` (CUDA when available), channels-last by default; rows are
-float32 and L2-normalised, so the inner product is the cosine similarity.
+size, on the device chosen by ``device`` (CUDA when available); on the CPU the backbone runs with
+ONNX Runtime when available (``runtime=auto``), else with PyTorch, channels-last by default. Rows
+are float32 and L2-normalised, so the inner product is the cosine similarity.
 """
 
 from __future__ import annotations
@@ -101,9 +102,40 @@ class NetVLADDescriptor(Descriptor):
         else:
             self._init_vgg16(config)
         self.backbone.eval().requires_grad_(False).to(self.device)
-        if config.channels_last:
-            self.backbone.to(memory_format=torch.channels_last)
-        self._forward_backbone = torch.compile(self.backbone) if config.compile else self.backbone
+        self.runtime = self._resolve_runtime(config)
+        self.channels_last = bool(config.channels_last) and self.runtime == "torch"
+        if self.runtime == "onnxruntime":
+            from lcdzoo_netvlad import onnx_runtime
+
+            identity = {"weights": fitting.file_identity(self.weights_path), "backbone": config.backbone,
+                        "layer": self.layer}
+            path = onnx_runtime.export_backbone(self.backbone, identity)
+            threads = config.threads or torch.get_num_threads()
+            self._forward_backbone = onnx_runtime.OrtBackbone(path, threads)
+        else:
+            if self.channels_last:
+                self.backbone.to(memory_format=torch.channels_last)
+            self._forward_backbone = torch.compile(self.backbone) if config.compile else self.backbone
+
+    def _resolve_runtime(self, config: NetVLADConfig) -> str:
+        if config.runtime not in ("auto", "torch", "onnxruntime"):
+            raise ConfigError(f"descriptor.runtime='{config.runtime}' is unknown; choose auto, torch or onnxruntime")
+        if config.runtime == "torch":
+            return "torch"
+        from lcdzoo_netvlad import onnx_runtime
+
+        if config.runtime == "onnxruntime":
+            if self.device.type != "cpu":
+                raise ConfigError("descriptor.runtime=onnxruntime runs on the CPU only; use device=cpu or runtime=torch")
+            if config.dtype != "float32" or config.compile:
+                raise ConfigError("descriptor.runtime=onnxruntime runs float32 without compile; "
+                                  "dtype and compile apply to runtime=torch")
+            if not onnx_runtime.available():
+                raise ConfigError("descriptor.runtime=onnxruntime needs the packages onnxruntime and onnx "
+                                  "(pip install onnxruntime onnx), or set descriptor.runtime=torch")
+            return "onnxruntime"
+        ok = self.device.type == "cpu" and config.dtype == "float32" and not config.compile
+        return "onnxruntime" if ok and onnx_runtime.available() else "torch"
 
     # -- construction ------------------------------------------------------------------------
     def _init_lite0(self, config: NetVLADConfig) -> None:
@@ -144,8 +176,8 @@ class NetVLADDescriptor(Descriptor):
             self._whiten_t = None
         else:
             self._whiten_t = (
-                torch.from_numpy(np.ascontiguousarray(whitening.weight)).to(self.device),
-                torch.from_numpy(np.ascontiguousarray(whitening.bias)).to(self.device),
+                torch.from_numpy(np.ascontiguousarray(whitening.weight, dtype=np.float32)).to(self.device),
+                torch.from_numpy(np.ascontiguousarray(whitening.bias, dtype=np.float32)).to(self.device),
             )
 
     # -- contract ----------------------------------------------------------------------------
@@ -213,9 +245,10 @@ class NetVLADDescriptor(Descriptor):
             "device": str(self.device),
             "device_name": torch.cuda.get_device_name(self.device) if self.device.type == "cuda" else "cpu",
             "dtype": self.config.dtype,
-            "channels_last": bool(self.config.channels_last),
+            "runtime": self.runtime,
+            "channels_last": self.channels_last,
             "compile": bool(self.config.compile),
-            "threads": self.config.threads or torch.get_num_threads(),
+            "threads": getattr(self._forward_backbone, "threads", None) or self.config.threads or torch.get_num_threads(),
             "resize": {"long_side": self.config.long_side, "size": list(self.config.size), "stride": self.stride},
             "input_sizes": [list(s) for s in sizes],
             "clusters": None if self.pool is None else self.pool.clusters,
@@ -259,12 +292,12 @@ class NetVLADDescriptor(Descriptor):
             for start in range(0, len(members), bs):
                 idx = members[start : start + bs]
                 x = to_batch([prepared[i] for i in idx], self.normalisation).to(self.device)
-                if self.config.channels_last:
+                if self.channels_last:
                     x = x.contiguous(memory_format=torch.channels_last)
                 yield idx, self._backbone(x)
 
     def _backbone(self, x: torch.Tensor) -> torch.Tensor:
-        if self.dtype == torch.float32:
+        if self.dtype == torch.float32 or self.runtime != "torch":
             return self._forward_backbone(x)
         with torch.autocast(device_type=self.device.type, dtype=self.dtype):
             return self._forward_backbone(x).float()
