@@ -119,23 +119,29 @@ def timed_rounds(variants: dict, images: dict, rounds: int) -> dict[str, np.ndar
 
 
 def memory_probe(size: tuple[int, int], long_side: int) -> None:
-    """Child process: encode a few frames, print the peak resident memory in MiB."""
+    """Child process: encode a few frames, print the peak resident memory in MiB (and before the model)."""
+    import torch  # noqa: F401  (the CUDA build of torch alone maps a lot of memory)
+    from lcdzoo_netvlad import descriptor  # noqa: F401
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     d = make(long_side=long_side)
     ims = frames(size, 4)
     for im in ims:
         d.encode([im])
     d.encode(ims)
-    print(json.dumps({"peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"peak_rss_mib": peak, "imports_rss_mib": before}))
 
 
-def peak_memory(size: tuple[int, int], long_side: int) -> float:
+def peak_memory(size: tuple[int, int], long_side: int) -> tuple[float, float]:
     out = subprocess.run([sys.executable, __file__, "--memory-probe", f"{size[0]}x{size[1]}", str(long_side)],
                          capture_output=True, text=True, timeout=300, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])["peak_rss_mib"]
+    probe = json.loads(out.stdout.strip().splitlines()[-1])
+    return probe["peak_rss_mib"], probe["imports_rss_mib"]
 
 
 def section_resolutions(rounds: int, n: int) -> None:
-    print("\n== 1. encode ms/frame, stream mode (1 image per call), fp32 channels_last, 2 threads ==")
+    print("\n== 1. encode ms/frame, stream mode (1 image per call), default settings (runtime=auto), 2 threads ==")
     variants = {
         "KITTI 1241x376 -> 640x192 (default policy)": make(),
         "world 416x128 -> 640x192 (default dataset)": make(),
@@ -145,30 +151,33 @@ def section_resolutions(rounds: int, n: int) -> None:
     images = {name: frames(size, n) for name, size in zip(variants, sizes, strict=True)}
     times = timed_rounds(variants, images, rounds)
     for (name, t), size, ls in zip(times.items(), sizes, (640, 640, 0), strict=True):
-        mem = peak_memory(size, ls)
-        print(f"  {name:48s} p50 {np.percentile(t, 50):7.1f}  p95 {np.percentile(t, 95):7.1f}  "
-              f"max {t.max():7.1f} ms   peak RSS {mem:6.0f} MiB   (n={len(t)})")
+        peak, base = peak_memory(size, ls)
+        print(f"  {name:48s} p50 {np.percentile(t, 50):6.1f}  p95 {np.percentile(t, 95):6.1f}  "
+              f"max {t.max():6.1f} ms   peak RSS {peak:5.0f} MiB ({peak - base:4.0f} above imports)  (n={len(t)})")
 
 
 def section_speedups(rounds: int, n: int, compile_too: bool) -> None:
     print("\n== 2. speed-ups at 640x192 (KITTI frames), stream mode, interleaved rounds ==")
     variants = {
-        "fp32 NCHW": make(channels_last=False),
-        "fp32 channels_last (default)": make(),
-        "bf16 autocast channels_last": make(dtype="bfloat16"),
-        "long_side=480 (480x144)": make(long_side=480),
-        "long_side=320 (320x96)": make(long_side=320),
+        "torch fp32 NCHW": make(runtime="torch", channels_last=False),
+        "torch fp32 channels_last": make(runtime="torch"),
+        "torch fp32 channels_last, 1 thread": make(runtime="torch", threads=1),
+        "torch bf16 autocast channels_last": make(runtime="torch", dtype="bfloat16"),
+        "torch long_side=480 (480x144)": make(runtime="torch", long_side=480),
+        "torch long_side=320 (320x96)": make(runtime="torch", long_side=320),
     }
     if compile_too:
-        variants["torch.compile channels_last"] = make(compile=True)
+        variants["torch.compile channels_last"] = make(runtime="torch", compile=True)
     try:
         import onnxruntime  # noqa: F401
 
-        for name, int8 in (("ONNX Runtime fp32", False), ("ONNX Runtime int8 (dynamic)", True)):
-            d = make()
+        variants["ONNX Runtime fp32 (default)"] = make()
+        variants["ONNX Runtime fp32, 1 thread"] = make(threads=1)
+        for name, int8 in (("ONNX Runtime int8 (dynamic)", True),):
+            d = make(runtime="torch")
             try:
                 d._forward_backbone = OrtBackbone(d, (640, 192), int8)
-                d.config.channels_last = False
+                d.channels_last = False
                 variants[name] = d
             except Exception as exc:  # report and go on: this is a benchmark of options
                 print(f"  {name}: not measured ({type(exc).__name__}: {str(exc)[:120]})")
@@ -183,14 +192,15 @@ def section_speedups(rounds: int, n: int, compile_too: bool) -> None:
         print(f"  torch.compile failed ({type(exc).__name__}: {str(exc)[:160]}); rerunning without it")
         variants.pop("torch.compile channels_last")
         times = timed_rounds(variants, images, rounds)
-    base = np.percentile(times["fp32 NCHW"], 50)
-    default = np.percentile(times["fp32 channels_last (default)"], 50)
+    base = np.percentile(times["torch fp32 NCHW"], 50)
+    default_name = "ONNX Runtime fp32 (default)" if "ONNX Runtime fp32 (default)" in times else "torch fp32 channels_last"
+    default = np.percentile(times[default_name], 50)
     for name, t in times.items():
         p50 = np.percentile(t, 50)
-        print(f"  {name:34s} p50 {p50:7.1f}  p95 {np.percentile(t, 95):7.1f} ms   "
-              f"x{base / p50:4.2f} vs NCHW   x{default / p50:4.2f} vs default")
-    d = variants["fp32 channels_last (default)"]
-    ims = images["fp32 channels_last (default)"][:8]
+        print(f"  {name:36s} p50 {p50:7.1f}  p95 {np.percentile(t, 95):7.1f} ms   "
+              f"x{base / p50:5.2f} vs torch NCHW   x{default / p50:5.2f} vs default")
+    d = variants[default_name]
+    ims = images[default_name][:8]
     t = time.perf_counter()
     d.encode(ims)
     print(f"  default, batch of 8 in one call: {(time.perf_counter() - t) * 1000 / len(ims):.1f} ms/frame")
