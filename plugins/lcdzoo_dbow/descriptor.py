@@ -17,16 +17,17 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from lcdzoo.api import BOW, Descriptor, PartConfig, Sequence
+from lcdzoo.api import BOW, Descriptor, Sequence
 from lcdzoo.cache import cache_dir, content_key
 from lcdzoo.errors import ConfigError
+from lcdzoo_dbow.config import DBoWConfig
 from lcdzoo_dbow.orb import Features, OrbExtractor
 from lcdzoo_dbow.vocabulary import FORMAT_VERSION, WEIGHTINGS, Vocabulary, VocabularyError, train
 
@@ -34,27 +35,6 @@ log = logging.getLogger("lcdzoo.dbow")
 
 #: Fields that do not change the vocabulary (excluded from its cache key).
 _NOT_IN_KEY = ("name", "direct_index_level", "vocabulary")
-
-
-@dataclass
-class DBoWConfig(PartConfig):
-    # ORB (OpenCV), ORB-SLAM's defaults where they differ from OpenCV's
-    n_features: int = 1000
-    scale_factor: float = 1.2
-    n_levels: int = 8
-    fast_threshold: int = 20
-    edge_threshold: int = 31
-    patch_size: int = 31
-    min_side: int = 240  # frames with a shorter side below this are enlarged first (0: never)
-    # vocabulary tree
-    k: int = 10  # branching factor
-    depth: int = 6  # levels L (ORB-SLAM's vocabulary: k=10, L=6)
-    weighting: str = "tf_idf"  # tf_idf | tf | idf | binary
-    max_iterations: int = 20  # cap on k-majority iterations per node
-    seed: int = 0
-    max_training_images: int = 500  # training frames sampled with `seed` when the split is larger
-    direct_index_level: int = 2  # tree level of the direct index (ORB-SLAM: L - 4 = 2)
-    vocabulary: str = ""  # a vocabulary file to load instead of training
 
 
 def frame_digest(image: np.ndarray) -> str:

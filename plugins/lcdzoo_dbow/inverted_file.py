@@ -17,23 +17,15 @@ previous-image score is below ``min_previous_score`` returns no candidate (DLoop
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from lcdzoo.api import BOW, Index, PartConfig
+from lcdzoo.api import BOW, Index
 from lcdzoo.errors import ConfigError, PluginOutputError
+from lcdzoo_dbow.config import InvertedFileConfig
 from lcdzoo_dbow.scoring import check_scoring, contribution, finish, normalise_rows
-
-
-@dataclass
-class InvertedFileConfig(PartConfig):
-    scoring: str = "l1"  # l1 | l2 | chi_square | kl | bhattacharyya | dot_product (DBoW2's scores)
-    normalise_by_previous: bool = False  # divide by the score against the last image added (ORB-SLAM)
-    min_previous_score: float = 0.005  # below it a query gets no candidate (DLoopDetector)
-    buffer_rows: int = 256  # rows scored directly before they are merged into the posting lists
 
 
 def top_k(scores: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -8,7 +8,7 @@ from lcdzoo.api import BOW
 
 @lcdzoo.hookimpl
 def lcdzoo_register_descriptors(registry):
-    from lcdzoo_dbow.descriptor import DBoWConfig
+    from lcdzoo_dbow.config import DBoWConfig
 
     registry.add(
         "dbow",
@@ -21,7 +21,7 @@ def lcdzoo_register_descriptors(registry):
 
 @lcdzoo.hookimpl
 def lcdzoo_register_indexes(registry):
-    from lcdzoo_dbow.inverted_file import InvertedFileConfig
+    from lcdzoo_dbow.config import InvertedFileConfig
 
     registry.add(
         "inverted_file",
