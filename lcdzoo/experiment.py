@@ -167,8 +167,8 @@ def run_experiment(cfg: Any, registry: Registry, out_dir: Path, echo: Any = prin
     }
     metrics = {**info, **metrics}
     metrics["retrieval_recall_vs_exact"] = recall_vs_exact
-    metrics["timing"] = results.timing_summary(out.decode_ms, out.encode_ms, out.retrieve_ms)
-    metrics["descriptor_info"] = {**descriptor.info(), "fitted_on": fitted_on,
+    metrics["timing"] = results.timing_summary(out.decode_ms, out.encode_ms, out.retrieve_ms, out.add_ms)
+    metrics["descriptor_info"] = {"fit_split": fitted_on, **descriptor.info(),
                                   "bytes_per_frame": descriptor_bytes(out.vectors, dspec.vectors),
                                   "provider": dspec.provider, "version": dspec.provider_version}
     metrics["index_info"] = {**index_info, "memory_bytes": int(index.memory_bytes()), "trained_on": index_trained_on,
@@ -177,7 +177,8 @@ def run_experiment(cfg: Any, registry: Registry, out_dir: Path, echo: Any = prin
     metrics["environment"] = describe(threads, {s.name: f"{s.provider} {s.provider_version}" for s in (dspec, ispec, sspec)})
     metrics["wall_s"] = round(time.time() - started, 3)
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
-    results.write_run(out_dir, config_yaml, cands, gt, keyframes, out.decode_ms, out.encode_ms, out.retrieve_ms, metrics)
+    results.write_run(out_dir, config_yaml, cands, gt, keyframes, out.decode_ms, out.encode_ms, out.retrieve_ms,
+                      out.add_ms, metrics)
     if echo:
         echo(results.summary_table(metrics))
         echo(f"\n  results: {out_dir}")

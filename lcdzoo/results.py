@@ -2,7 +2,7 @@
 
 ``config.yaml`` (resolved), ``candidates.parquet`` (query, rank, candidate, score, accepted),
 ``ground_truth.parquet`` (query, match), ``timings.parquet`` (frame, decode_ms, encode_ms,
-retrieve_ms) and, last, ``metrics.json``: its presence marks a complete run, so a run stopped
+retrieve_ms, add_ms) and, last, ``metrics.json``: its presence marks a complete run, so a run stopped
 half-way never looks finished and never overwrites a complete one's files with partial ones.
 """
 
@@ -36,8 +36,13 @@ def summarize_ms(values: np.ndarray) -> dict[str, Any]:
     }
 
 
-def timing_summary(decode_ms: np.ndarray, encode_ms: np.ndarray, retrieve_ms: np.ndarray) -> dict[str, Any]:
-    """T_query = T_encoding + T_retrieval per query keyframe, against the 100 ms budget."""
+def timing_summary(
+    decode_ms: np.ndarray, encode_ms: np.ndarray, retrieve_ms: np.ndarray, add_ms: np.ndarray
+) -> dict[str, Any]:
+    """T_query = T_encoding + T_retrieval per query keyframe (the paper's), against the 100 ms budget.
+
+    Inserting into the index is reported apart (``add_ms``): the paper's T_query leaves it out.
+    """
     is_query = np.isfinite(retrieve_ms)
     total = encode_ms[is_query] + retrieve_ms[is_query]
     total_summary = summarize_ms(total)
@@ -46,6 +51,7 @@ def timing_summary(decode_ms: np.ndarray, encode_ms: np.ndarray, retrieve_ms: np
         "decode_ms": summarize_ms(decode_ms),
         "encode_ms": summarize_ms(encode_ms),
         "retrieve_ms": summarize_ms(retrieve_ms),
+        "add_ms": summarize_ms(add_ms),
         "total_ms_per_keyframe": total_summary,
         "encode_total_s": float(np.sum(encode_ms) / 1e3),
         "retrieve_total_s": float(np.nansum(retrieve_ms) / 1e3),
@@ -71,6 +77,7 @@ def write_run(
     decode_ms: np.ndarray,
     encode_ms: np.ndarray,
     retrieve_ms: np.ndarray,
+    add_ms: np.ndarray,
     metrics: dict[str, Any],
 ) -> Path:
     """Write every result file; metrics.json goes last."""
@@ -98,6 +105,7 @@ def write_run(
             "decode_ms": decode_ms.astype(np.float64),
             "encode_ms": encode_ms.astype(np.float64),
             "retrieve_ms": retrieve_ms.astype(np.float64),
+            "add_ms": add_ms.astype(np.float64),
         },
     )
     write_json_atomic(out_dir / "metrics.json", metrics)
@@ -134,7 +142,8 @@ def summary_table(metrics: dict[str, Any]) -> str:
         f"({metrics['environment']['threads']} threads):",
         f"    encode   p50 {_fmt(t['encode_ms']['p50'], 2):>8}  p95 {_fmt(t['encode_ms']['p95'], 2):>8}"
         f"    (decode, not counted: p50 {_fmt(t['decode_ms']['p50'], 2)})",
-        f"    retrieve p50 {_fmt(t['retrieve_ms']['p50'], 2):>8}  p95 {_fmt(t['retrieve_ms']['p95'], 2):>8}",
+        f"    retrieve p50 {_fmt(t['retrieve_ms']['p50'], 2):>8}  p95 {_fmt(t['retrieve_ms']['p95'], 2):>8}"
+        f"    (index add, not counted: p50 {_fmt(t['add_ms']['p50'], 2)})",
         f"    total    p50 {_fmt(total['p50'], 2):>8}  p95 {_fmt(total['p95'], 2):>8}"
         f"    {verdict} the {t['budget_ms']:.0f} ms budget (p95)",
     ]

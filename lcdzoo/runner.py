@@ -31,6 +31,7 @@ class StreamResult:
     decode_ms: np.ndarray  # per keyframe
     encode_ms: np.ndarray  # per keyframe
     retrieve_ms: np.ndarray  # per keyframe, NaN where the keyframe was not a query
+    add_ms: np.ndarray  # per keyframe: inserting it into the index (after its search)
     vectors: Any = None  # all descriptors (dense array or CSR), kept for exact-recall checks
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -140,6 +141,7 @@ class Stream:
         decode = np.zeros(n)
         encode = np.zeros(n)
         retrieve = np.full(n, np.nan)
+        add = np.zeros(n)
         is_query = max_ids > 0
         q_rows = np.flatnonzero(is_query)
         ids = np.full((len(q_rows), k), -1, np.int64)
@@ -163,10 +165,12 @@ class Stream:
                     check_search_output(s, j, 1, k, int(max_ids[i]), self.ispec, where)
                     scores[row], ids[row] = s[0], j[0]
                     row += 1
+                t4 = clock()
                 self.index.add(vec)
+                add[i] = (clock() - t4) * 1e3
                 parts.append(vec)
                 bar.update(1)
-        return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, _stack(parts, self.dspec.vectors))
+        return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, add, _stack(parts, self.dspec.vectors))
 
     def _batch(self, keyframes: np.ndarray) -> StreamResult:
         n, k, bs = len(keyframes), self.k, int(self.ev.batch_size)
@@ -188,7 +192,9 @@ class Stream:
                 parts.append(vec)
                 bar.update(len(frames))
         vectors = _stack(parts, self.dspec.vectors)
+        t0 = clock()
         self.index.add(vectors)
+        add = np.full(n, (clock() - t0) * 1e3 / max(n, 1))
         max_ids = self.max_ids(keyframes)
         q_rows = np.flatnonzero(max_ids > 0)
         t0 = clock()
@@ -197,9 +203,9 @@ class Stream:
         check_search_output(scores, ids, len(q_rows), k, int(max_ids.max(initial=0)), self.ispec, "the batch search")
         if len(q_rows):
             retrieve[q_rows] = elapsed / len(q_rows)
-        return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, vectors)
+        return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, add, vectors)
 
-    def _result(self, keyframes, q_rows, ids, scores, decode, encode, retrieve, vectors) -> StreamResult:
+    def _result(self, keyframes, q_rows, ids, scores, decode, encode, retrieve, add, vectors) -> StreamResult:
         ids = np.asarray(ids, np.int64)
         frame_ids = np.where(ids >= 0, keyframes[np.maximum(ids, 0)], -1)
         candidates = Candidates(
@@ -208,7 +214,7 @@ class Stream:
             scores=np.asarray(scores, np.float32),
             accepted=ids >= 0,
         )
-        return StreamResult(keyframes, candidates, decode, encode, retrieve, vectors)
+        return StreamResult(keyframes, candidates, decode, encode, retrieve, add, vectors)
 
 
 def select_keyframes(n_frames: int, ev: EvalConfig) -> np.ndarray:
