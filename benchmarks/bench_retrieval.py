@@ -140,22 +140,31 @@ def clustered(n: int, d: int, rng: np.random.Generator, centres: np.ndarray) -> 
 
 
 def part2(registry, sizes: list[int], d: int, k: int, n_queries: int, train_size: int) -> list[str]:
+    """Each preset is trained once on the same training set; every N gets a fresh trained copy."""
     rng = np.random.default_rng(0)
     centres = rng.standard_normal((1000, d), dtype=np.float32)
     train = clustered(train_size, d, rng, centres)
     queries = clustered(n_queries, d, rng, centres)
-    rows = [f"{'N':>8} {'index':<12} {'factory':<22} {'ms/query':>9} {'memory MB':>10} {'R@1':>6} {'R@25':>6} {'build s':>8}"]
+    trained = {}
+    for name, over in SCALING_PRESETS.items():
+        extra = {} if name == "faiss_flat" else {"train_size": train_size}
+        index = registry.get("index", name).create({**over, **extra})
+        t0 = time.perf_counter()
+        needed = index.needs_training
+        if needed:
+            index.train(train)
+        trained[name] = (index if needed else None, time.perf_counter() - t0)
+    print(f"training, once on {train_size} vectors: " + ", ".join(f"{n} {t:.1f} s" for n, (_, t) in trained.items()))
+    rows = [f"{'N':>8} {'index':<12} {'factory':<22} {'ms/query':>9} {'memory MB':>10} {'R@1':>6} {'R@25':>6} {'add s':>8}"]
     print(rows[0], flush=True)
     for n in sizes:
         base = clustered(n, d, np.random.default_rng(n), centres)
         max_id = max(1, n - 100)
         exact_ids = None
-        for name, over in SCALING_PRESETS.items():
+        for name in SCALING_PRESETS:
+            model = trained[name][0]
+            index = model.trained_copy() if model is not None else registry.get("index", name).create(SCALING_PRESETS[name])
             t0 = time.perf_counter()
-            extra = {} if name == "faiss_flat" else {"train_size": train_size}
-            index = registry.get("index", name).create({**over, **extra})
-            if index.needs_training:
-                index.train(train)
             index.add(base)
             build = time.perf_counter() - t0
             ids = np.empty((n_queries, k), np.int64)

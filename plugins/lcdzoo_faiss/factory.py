@@ -124,11 +124,25 @@ class FaissIndex(Index):
             lay.core.cp.seed = int(self.config.seed)
             if isinstance(lay.core, faiss.IndexIVFPQ):
                 lay.core.pq.cp.seed = int(self.config.seed)
+                # the factory turns on polysemous training, which only polysemous search uses;
+                # it quadruples the training time here (95 s against 22 s for IVF512,PQ32 on 20k x 128)
+                lay.core.do_polysemous_training = False
         if isinstance(lay.core, faiss.IndexHNSW):
             lay.core.hnsw.efConstruction = int(self.config.efConstruction)
             lay.core.hnsw.efSearch = int(self.config.efSearch)
         self._index, self._layers, self._d = index, lay, d
         return index
+
+    def trained_copy(self) -> FaissIndex:
+        """A new empty index with this one's trained quantisers, so a sweep over N trains once."""
+        if self._index is None or self._ntotal or self._prefix is not None:
+            raise ConfigError("trained_copy() needs an index that is trained and holds no vectors yet")
+        twin = FaissIndex(self.config)
+        twin._index = faiss.clone_index(self._index)
+        twin._layers = sp.layers(twin._index)
+        twin._factory, twin._d, twin._requires = self._factory, self._d, self._requires
+        twin._trained_on, twin._train_rows = self._trained_on, self._train_rows
+        return twin
 
     def _check(self, vectors: Any) -> np.ndarray:
         vectors = np.ascontiguousarray(vectors, dtype=np.float32)
