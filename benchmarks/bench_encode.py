@@ -62,7 +62,7 @@ def make(**kw):
     from lcdzoo_netvlad.descriptor import NetVLADDescriptor
     from lcdzoo_netvlad.layer import NetVLAD
 
-    d = NetVLADDescriptor(NetVLADConfig(name="netvlad", device="cpu", threads=2, **kw))
+    d = NetVLADDescriptor(NetVLADConfig(name="netvlad", **{"device": "cpu", "threads": 2, **kw}))
     # timing needs a fitted layer, not a good one: k-means centres from random unit vectors
     rng = np.random.default_rng(0)
     centres = rng.normal(size=(64, d.channels)).astype(np.float32)
@@ -70,7 +70,7 @@ def make(**kw):
     d.pool.init_from_centres(centres / np.linalg.norm(centres, axis=1, keepdims=True), 30.0)
     from lcdzoo_netvlad.pca import Whitening
 
-    w = rng.normal(size=(4096, d.pool.output_dim)).astype(np.float32) / np.sqrt(d.pool.output_dim)
+    w = rng.standard_normal((4096, d.pool.output_dim), dtype=np.float32) / np.float32(np.sqrt(d.pool.output_dim))
     d._set_whitening(Whitening(w, np.zeros(4096, np.float32), np.ones(4096, np.float32)))
     return d
 
@@ -123,21 +123,31 @@ def memory_probe(size: tuple[int, int], long_side: int) -> None:
     import torch  # noqa: F401  (the CUDA build of torch alone maps a lot of memory)
     from lcdzoo_netvlad import descriptor  # noqa: F401
 
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    before = rss_mib("VmRSS")
     d = make(long_side=long_side)
     ims = frames(size, 4)
     for im in ims:
         d.encode([im])
     d.encode(ims)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"peak_rss_mib": peak, "imports_rss_mib": before}))
+    print(json.dumps({"peak_rss_mib": rss_mib("VmHWM"), "imports_rss_mib": before, "now_rss_mib": rss_mib("VmRSS")}))
+
+
+def rss_mib(field: str) -> float:
+    """``VmRSS`` (now) or ``VmHWM`` (peak) of this process, MiB (Linux); ru_maxrss elsewhere."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def peak_memory(size: tuple[int, int], long_side: int) -> tuple[float, float]:
     out = subprocess.run([sys.executable, __file__, "--memory-probe", f"{size[0]}x{size[1]}", str(long_side)],
                          capture_output=True, text=True, timeout=300, check=True)
     probe = json.loads(out.stdout.strip().splitlines()[-1])
-    return probe["peak_rss_mib"], probe["imports_rss_mib"]
+    return probe["peak_rss_mib"], probe["now_rss_mib"] - probe["imports_rss_mib"]
 
 
 def section_resolutions(rounds: int, n: int) -> None:
@@ -151,9 +161,9 @@ def section_resolutions(rounds: int, n: int) -> None:
     images = {name: frames(size, n) for name, size in zip(variants, sizes, strict=True)}
     times = timed_rounds(variants, images, rounds)
     for (name, t), size, ls in zip(times.items(), sizes, (640, 640, 0), strict=True):
-        peak, base = peak_memory(size, ls)
+        peak, model = peak_memory(size, ls)
         print(f"  {name:48s} p50 {np.percentile(t, 50):6.1f}  p95 {np.percentile(t, 95):6.1f}  "
-              f"max {t.max():6.1f} ms   peak RSS {peak:5.0f} MiB ({peak - base:4.0f} above imports)  (n={len(t)})")
+              f"max {t.max():6.1f} ms   peak RSS {peak:5.0f} MiB (model+encoding add {model:4.0f})  (n={len(t)})")
 
 
 def section_speedups(rounds: int, n: int, compile_too: bool) -> None:

@@ -64,6 +64,9 @@ class OrtBackbone:
         options.intra_op_num_threads = max(1, int(threads))
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # no busy-waiting after a run: spinning ORT threads would steal the cores from torch's
+        # NetVLAD pooling (and from Faiss) that runs right after, on a machine with few cores
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.path = path
         self.threads = options.intra_op_num_threads
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
