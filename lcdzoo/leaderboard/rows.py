@@ -17,7 +17,7 @@ DEFAULT_K = (1, 5, 10, 25)
 
 
 def all_k(runs: list[Run]) -> list[int]:
-    """The K present in any run (the default four first when present), sorted."""
+    """Every K that any run computed, sorted."""
     ks = {int(k) for r in runs for k in r.metrics["top_k"]}
     return sorted(ks)
 
@@ -79,6 +79,7 @@ def row(run: Run, ks: list[int]) -> dict[str, Any]:
     for key, label in (("encode_ms", "encode"), ("retrieve_ms", "retrieve"), ("total_ms_per_keyframe", "total")):
         for stat in ("p50", "p95"):
             out[f"{label}_ms_{stat}"] = _timing(t, key, stat)
+    out["add_ms_p50"] = _timing(t, "add_ms", "p50")  # index insertion, outside T (newer runs only)
     out["total_ms_mean"] = _timing(t, "total_ms_per_keyframe", "mean")
     out["budget_ms"] = t["budget_ms"]
     out["within_budget_p95"] = t.get("within_budget_p95")
@@ -86,7 +87,8 @@ def row(run: Run, ks: list[int]) -> dict[str, Any]:
     out["retrieve_total_s"] = t.get("retrieve_total_s")
     out["descriptor_bytes"] = m["descriptor_info"]["bytes_per_frame"]
     out["index_memory_bytes"] = m["index_info"]["memory_bytes"]
-    out["fitted_on"] = m["descriptor_info"]["fitted_on"]
+    dinfo = m["descriptor_info"]
+    out["fitted_on"] = dinfo.get("fit_split", dinfo.get("fitted_on"))
     out["index_trained_on"] = m["index_info"].get("trained_on") or "nothing (no training needed)"
     out["weights"] = _weights(m["descriptor_info"])
     out["device"] = _device(m)

@@ -157,7 +157,9 @@ def validate_metrics(metrics: Any, source: str) -> dict[str, Any]:
     _check_timing(c, c.get(metrics, "timing", dict, ""))
     dinfo = c.get(metrics, "descriptor_info", dict, "")
     c.get(dinfo, "bytes_per_frame", (int, float), "descriptor_info")
-    c.get(dinfo, "fitted_on", str, "descriptor_info")
+    fit = dinfo.get("fit_split", dinfo.get("fitted_on"))  # the runner's account (older runs: fitted_on)
+    if not isinstance(fit, str):
+        c.fail("descriptor_info.fit_split", "missing or not a string (what the descriptor was fitted on)")
     c.get(c.get(metrics, "index_info", dict, ""), "memory_bytes", int, "index_info")
     env = c.get(metrics, "environment", dict, "")
     c.get(env, "packages", dict, "environment")

@@ -36,7 +36,7 @@ def _draw(ax: Any, runs: list[dict[str, Any]], k: str, labels: list[str], stats:
         ap = "-" if s["ap"] is None else f"{s['ap']:.3f}"
         r100 = "-" if s["max_recall_at_100p"] is None else f"{s['max_recall_at_100p']:.3f}"
         text = f"{label}  (AP {ap}, R@100%P {r100})" if stats else label
-        ax.plot(c["recall"], c["precision"], linewidth=1.4, label=text, **line_style(i))
+        ax.plot(c["recall"], c["precision"], linewidth=1.5, label=text, **line_style(i))
         reach = max(reach, max(c["recall"]))
     return reach
 
@@ -66,7 +66,10 @@ def plot_pr_grid(runs: list[dict[str, Any]], path: Path) -> Path:
     cols = 2 if len(ks) > 1 else 1
     rows = (len(ks) + cols - 1) // cols
     with figure_context() as plt:
-        fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows + 0.3 * len(runs) + 0.4), squeeze=False)
+        legend_rows = (len(labels) + 1) // 2
+        legend_in = 0.2 * legend_rows + 0.35
+        height = 3.6 * rows + legend_in
+        fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, height), squeeze=False)
         for ax, k in zip(axes.flat, ks):
             reach = _draw(ax, runs, k, labels, stats=False)
             _decorate(ax, k, reach, None)
@@ -75,8 +78,7 @@ def plot_pr_grid(runs: list[dict[str, Any]], path: Path) -> Path:
             ax.set_visible(False)
         handles, texts = axes.flat[0].get_legend_handles_labels()
         fig.legend(handles, texts, loc="lower center", ncol=min(2, len(texts)), frameon=False)
-        legend_rows = (len(labels) + 1) // 2
-        fig.tight_layout(rect=(0, min(0.45, 0.035 * legend_rows + 0.02), 1, 1))
+        fig.tight_layout(rect=(0, legend_in / height, 1, 1))
         return save(fig, path)
 
 

@@ -37,8 +37,9 @@ FALSE_COLOUR = "#D55E00"
 
 
 def line_style(i: int) -> dict[str, Any]:
-    """Colour and line style of the i-th method: colours first, then styles."""
-    return {"color": COLOURS[i % len(COLOURS)], "linestyle": LINESTYLES[(i // len(COLOURS)) % len(LINESTYLES)]}
+    """Colour and line style of the i-th method: both cycle, so methods whose curves coincide
+    (an exact index and a good approximate one) still show as interleaved dashes."""
+    return {"color": COLOURS[i % len(COLOURS)], "linestyle": LINESTYLES[i % len(LINESTYLES)]}
 
 
 @contextlib.contextmanager
