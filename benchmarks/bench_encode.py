@@ -227,15 +227,14 @@ def section_pca(quick: bool) -> None:
     from lcdzoo.api import Sequence
     from lcdzoo.config import EvalConfig
     from lcdzoo.metrics import evaluate
-    from lcdzoo.registry import build_registry
     from lcdzoo.runner import ground_truth_of
 
     print("\n== 3. PCA dimension: AP at K=1 on Gardens Point vs single-query search time at N=4541 ==")
     root = shared()
-    registry = build_registry()
-    seq = registry.get("dataset", "traverses").create(
-        {"folders": [str(root / "gardens_point/day_left"), str(root / "gardens_point/day_right")], "tolerance": 2}
-    )
+    from lcdzoo_datasets.sequences import TraversesConfig, traverses
+
+    folders = [str(root / "gardens_point/day_left"), str(root / "gardens_point/day_right")]
+    seq = traverses(TraversesConfig(name="traverses", folders=folders, tolerance=2))
 
     class Nordland(Sequence):
         name = "nordland/summer (every 10th after the tunnel)"
