@@ -11,7 +11,7 @@ import html
 import json
 from typing import Any
 
-from lcdzoo.leaderboard.tables import columns, dataset_facts, sort_value
+from lcdzoo.leaderboard.tables import columns, dataset_facts, sort_value, timing_notes
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5rem auto; max-width: 1400px; padding: 0 1rem; color: #222; }
@@ -95,6 +95,7 @@ def page(ks: list[int], groups: dict[str, list[dict[str, Any]]], plots: dict[str
         out.append(f'<h2 id="{e(dataset)}">{e(dataset)}</h2>')
         out.append(f'<p class="facts">{e(dataset_facts(rows))}</p>')
         out.append(_table(dataset, rows, ks))
+        out.extend(f'<p class="note">{e(note)}</p>' for note in timing_notes(rows))
         for p in plots.get(dataset, []):
             out.append(f'<img src="{e(p)}" alt="{e(dataset)}: {e(p)}">')
     out.append("<h2>Runs</h2>")

@@ -107,6 +107,22 @@ def dataset_facts(rows: list[dict[str, Any]]) -> str:
     return "; ".join(f"{a} keyframes, {b} queries, {c} with a loop, {d} ground-truth pairs" for a, b, c, d in facts)
 
 
+def timing_notes(rows: list[dict[str, Any]]) -> list[str]:
+    """Warn where one descriptor's encode p50 differs more than 2x between rows of a dataset: it
+    encodes the same frames the same way, so the spread is machine load, not the method."""
+    by_descriptor: dict[str, list[float]] = {}
+    for r in rows:
+        if r.get("encode_ms_p50") is not None and r["fitted_on"] is not None:
+            by_descriptor.setdefault(str(r["descriptor"]), []).append(float(r["encode_ms_p50"]))
+    notes = []
+    for name, values in sorted(by_descriptor.items()):
+        if len(values) > 1 and min(values) > 0 and max(values) / min(values) > 2:
+            notes.append(f"Timing caution: {name}'s encode p50 ranges from {fmt_ms(min(values))} to {fmt_ms(max(values))} ms "
+                         f"across these {len(values)} rows although it encodes the same frames the same way: the machine "
+                         "was most likely busy with other work during some runs; compare times with care, or rerun on an idle machine.")
+    return notes
+
+
 def markdown_table(rows: list[dict[str, Any]], ks: list[int]) -> str:
     cols = columns(ks)
     lines = ["| " + " | ".join(md_cell(h) for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
@@ -134,6 +150,7 @@ def readme(ks: list[int], groups: dict[str, list[dict[str, Any]]], plots: dict[s
     ]
     for dataset, rows in groups.items():
         out += [f"## {md_cell(dataset)}", "", dataset_facts(rows), "", markdown_table(rows, ks), ""]
+        out += [f"{md_cell(note)}\n" for note in timing_notes(rows)]
         for p in plots.get(dataset, []):
             out += [f"![{md_cell(dataset)}: {p.split('_')[-1].removesuffix('.png')}]({p})", ""]
     out += ["## Runs and their commands", "", "| run | command | config hash | git commit | machine |", "|---|---|---|---|---|"]

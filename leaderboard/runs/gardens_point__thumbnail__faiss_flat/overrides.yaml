@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_flat"
+- "dataset=gardens_point"
+- "eval.progress=false"

@@ -1,0 +1,4 @@
+- "descriptor=dbow"
+- "index=inverted_file"
+- "dataset=nordland"
+- "eval.progress=false"

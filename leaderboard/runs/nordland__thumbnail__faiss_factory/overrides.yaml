@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_factory"
+- "dataset=nordland"
+- "eval.progress=false"

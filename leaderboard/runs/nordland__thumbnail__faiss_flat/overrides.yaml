@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_flat"
+- "dataset=nordland"
+- "eval.progress=false"

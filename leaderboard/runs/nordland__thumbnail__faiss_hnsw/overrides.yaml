@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_hnsw"
+- "dataset=nordland"
+- "eval.progress=false"

@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_ivf"
+- "dataset=nordland"
+- "eval.progress=false"

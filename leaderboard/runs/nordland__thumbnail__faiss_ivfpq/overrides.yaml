@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_ivfpq"
+- "dataset=nordland"
+- "eval.progress=false"

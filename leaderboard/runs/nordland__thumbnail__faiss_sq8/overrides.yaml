@@ -1,0 +1,4 @@
+- "descriptor=thumbnail"
+- "index=faiss_sq8"
+- "dataset=nordland"
+- "eval.progress=false"

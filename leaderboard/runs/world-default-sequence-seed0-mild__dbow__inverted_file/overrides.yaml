@@ -1,0 +1,5 @@
+- "descriptor=dbow"
+- "index=inverted_file"
+- "dataset=world"
+- "eval.progress=false"
+- "dataset.progress=false"

@@ -1,0 +1,6 @@
+- "descriptor=netvlad"
+- "index=faiss_flat"
+- "dataset=world"
+- "eval.progress=false"
+- "descriptor.long_side=224"
+- "dataset.progress=false"

@@ -1,0 +1,5 @@
+- "descriptor=thumbnail"
+- "index=faiss_factory"
+- "dataset=world"
+- "eval.progress=false"
+- "dataset.progress=false"

@@ -1,0 +1,5 @@
+- "descriptor=thumbnail"
+- "index=faiss_hnsw"
+- "dataset=world"
+- "eval.progress=false"
+- "dataset.progress=false"
