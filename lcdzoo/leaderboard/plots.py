@@ -7,15 +7,15 @@ from typing import Any
 
 from lcdzoo.leaderboard.collect import Run, slug
 from lcdzoo.report.pr import method_label, plot_pr_grid
-from lcdzoo.report.style import COLOURS, figure_context, save
+from lcdzoo.report.style import COLOURS, budget_line, figure_context, save
 
 
 def plot_latency(runs: list[dict[str, Any]], path: Path) -> Path:
     """Per method: encode, retrieve and total time per keyframe (bar: p50, whisker to p95) on a log
     axis, with the 100 ms budget; methods ordered by total p50, fastest on top."""
     runs = sorted(runs, key=lambda m: (m["timing"]["total_ms_per_keyframe"]["p50"] or 0.0, method_label(m)))
-    parts = (("encode_ms", "encode", COLOURS[0]), ("retrieve_ms", "retrieve", COLOURS[4]),
-             ("total_ms_per_keyframe", "total = encode + retrieve", COLOURS[6]))
+    parts = (("encode_ms", "encode, every keyframe", COLOURS[0]), ("retrieve_ms", "retrieve, query keyframes", COLOURS[4]),
+             ("total_ms_per_keyframe", "T = encode + retrieve, query keyframes", COLOURS[6]))
     with figure_context() as plt:
         height = 2.2 + 0.55 * len(runs)
         fig, ax = plt.subplots(figsize=(8.0, height))
@@ -33,7 +33,7 @@ def plot_latency(runs: list[dict[str, Any]], path: Path) -> Path:
             ax.barh(ys, p50, height=0.24, color=colour, label=f"{label} (p50, whisker to p95)")
             ax.errorbar(p50, ys, xerr=[[0] * len(err), err], fmt="none", ecolor="#444", elinewidth=1, capsize=2)
         budget = runs[0]["timing"]["budget_ms"] if runs else 100.0
-        ax.axvline(budget, color="#D55E00", linestyle="--", linewidth=1.4, label=f"real-time budget {budget:.0f} ms")
+        budget_line(ax, budget)
         ax.set_xscale("log")
         positive = [v for v in values if v and v > 0] + [budget]
         ax.set_xlim(min(positive) / 2, max(positive) * 2)

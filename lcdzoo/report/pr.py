@@ -23,9 +23,9 @@ def method_label(metrics: dict[str, Any], with_dataset: bool = False) -> str:
     return label.replace("$", r"\$")  # a name is text, never matplotlib mathtext
 
 
-def _draw(ax: Any, runs: list[dict[str, Any]], k: str, labels: list[str], stats: bool = True) -> float:
-    """Draw every run's Top-k curve into ``ax``; returns the largest recall drawn."""
-    reach = 0.0
+def _draw(ax: Any, runs: list[dict[str, Any]], k: str, labels: list[str], stats: bool = True) -> tuple[float, float]:
+    """Draw every run's Top-k curve into ``ax``; returns the largest recall and precision drawn."""
+    reach = top = 0.0
     for i, (m, label) in enumerate(zip(runs, labels)):
         s = m["top_k"].get(k)
         if s is None:
@@ -38,14 +38,19 @@ def _draw(ax: Any, runs: list[dict[str, Any]], k: str, labels: list[str], stats:
         text = f"{label}  (AP {ap}, R@100%P {r100})" if stats else label
         ax.plot(c["recall"], c["precision"], linewidth=1.5, label=text, **line_style(i))
         reach = max(reach, max(c["recall"]))
-    return reach
+        top = max(top, max(c["precision"]))
+    return reach, top
 
 
-def _decorate(ax: Any, k: str, reach: float, dataset: str | None) -> None:
-    ax.set_xlim(0, min(1.0, max(reach * 1.05, 0.05)))
-    ax.set_ylim(0, 1.02)
+def _decorate(ax: Any, k: str, reach: tuple[float, float], dataset: str | None) -> None:
+    """Axes span the recall reached; the precision axis is zoomed (and says so) when every curve
+    stays below 0.5, so that near-zero curves (Nordland across seasons) remain readable."""
+    recall, precision = reach
+    ax.set_xlim(0, min(1.0, max(recall * 1.05, 0.05)))
+    zoom = precision < 0.5
+    ax.set_ylim(0, max(precision * 1.15, 0.01) if zoom else 1.02)
     ax.set_xlabel("recall (TP / Σ|G(q)|)")
-    ax.set_ylabel("precision")
+    ax.set_ylabel("precision" + (" (axis zoomed: all below 0.5)" if zoom else ""))
     ax.set_title(f"Fine-grained Top-{k} PR curve" + (f", {dataset}" if dataset else ""))
 
 

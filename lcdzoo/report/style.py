@@ -36,6 +36,14 @@ TRUE_COLOUR = "#009E73"
 FALSE_COLOUR = "#D55E00"
 
 
+def budget_line(ax: Any, budget: float) -> None:
+    """The real-time budget: a wide translucent red band with its value written beside it, so it
+    never looks like one of the methods' (thin, opaque) lines."""
+    ax.axvline(budget, color="#CC0000", alpha=0.3, linewidth=5, label=f"real-time budget {budget:.0f} ms", zorder=0)
+    ax.text(budget * 1.08, 0.98, f"{budget:.0f} ms budget", transform=ax.get_xaxis_transform(), color="#990000",
+            fontsize=8, va="top", ha="left")
+
+
 def line_style(i: int) -> dict[str, Any]:
     """Colour and line style of the i-th method: both cycle, so methods whose curves coincide
     (an exact index and a good approximate one) still show as interleaved dashes."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from lcdzoo.report.load import RunData
 from lcdzoo.report.pr import method_label
-from lcdzoo.report.style import figure_context, line_style, save
+from lcdzoo.report.style import budget_line, figure_context, line_style, save
 
 HEADER = ("method", "dataset", "keyframes", "encoding time (s)", "retrieval time (s)", "encode ms p50", "encode ms p95",
           "retrieve ms p50", "retrieve ms p95", "total ms p95", "budget", "device")
@@ -81,7 +81,7 @@ def plot_latency_histogram(runs: list[RunData], path: Path) -> Path:
             ax.hist(t, bins=bins, histtype="step", linewidth=1.4,
                     label=f"{method_label(r.metrics)}: p50 {np.percentile(t, 50):.2f}, p95 {np.percentile(t, 95):.2f} ms, "
                           f"{over:.1f} % over", **line_style(i))
-        ax.axvline(budget, color="#D55E00", linestyle="--", linewidth=1.4, label=f"real-time budget {budget:.0f} ms")
+        budget_line(ax, budget)
         ax.set_xscale("log")
         ax.set_xlabel("T = encode + retrieve, ms per query keyframe (log scale)")
         ax.set_ylabel("keyframes")
