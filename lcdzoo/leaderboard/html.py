@@ -18,7 +18,8 @@ body { font-family: system-ui, sans-serif; margin: 1.5rem auto; max-width: 1400p
 h1 { margin-bottom: .2rem; } h2 { margin-top: 2.2rem; border-bottom: 1px solid #ddd; }
 table { border-collapse: collapse; font-size: 13px; margin: .6rem 0; }
 th, td { border: 1px solid #ccc; padding: 3px 6px; text-align: right; white-space: nowrap; }
-td.text, th.text { text-align: left; white-space: normal; max-width: 20rem; }
+td.text, th.text { text-align: left; }
+td.text { font-size: 12px; }
 th { background: #f3f3f3; cursor: pointer; user-select: none; }
 th[aria-sort=ascending]::after { content: " \\25B2"; } th[aria-sort=descending]::after { content: " \\25BC"; }
 tr:nth-child(even) td { background: #fafafa; }
@@ -99,7 +100,7 @@ def page(ks: list[int], groups: dict[str, list[dict[str, Any]]], plots: dict[str
         for p in plots.get(dataset, []):
             out.append(f'<img src="{e(p)}" alt="{e(dataset)}: {e(p)}">')
     out.append("<h2>Runs</h2>")
-    out.append('<table class="sortable" id="provenance"><thead><tr>'
+    out.append('<div class="wide"><table class="sortable" id="provenance"><thead><tr>'
                + "".join(f'<th class="text">{h}</th>' for h in ("run", "command", "config hash", "git commit", "machine"))
                + "</tr></thead><tbody>")
     for rows in groups.values():
@@ -107,7 +108,7 @@ def page(ks: list[int], groups: dict[str, list[dict[str, Any]]], plots: dict[str
             commit = (r["git_commit"] or "-")[:10] + (" (dirty)" if r["git_dirty"] else "")
             cells = (r["run"], r["command"], r["config_hash"], commit, f"{r['machine']}, {r['cpu']}")
             out.append("<tr>" + "".join(f'<td class="text" data-sort="{e(c)}">{e(c)}</td>' for c in cells) + "</tr>")
-    out.append("</tbody></table>")
+    out.append("</tbody></table></div>")
     out.append(f"<script>{SCRIPT}</script>")
     out.append("</body></html>")
     return "\n".join(out) + "\n"
