@@ -21,8 +21,8 @@ class NetVLADConfig(PartConfig):
     ``size=[w, h]`` instead forces a fixed size; ``long_side=0`` and ``size=[]`` keep the native
     size (rounded to the stride).
 
-    Runtime: ``auto`` runs the backbone with ONNX Runtime on the CPU (about 3x faster than
-    PyTorch's eager CPU kernels here, see ``benchmarks/bench_encode.py``) when it is installed and
+    Runtime: ``auto`` runs the backbone with ONNX Runtime on the CPU (x1.4 faster than PyTorch's
+    eager CPU kernels here on an idle machine, about x3 under load; ``benchmarks/bench_encode.py``) when it is installed and
     ``dtype=float32`` and ``compile=false``; otherwise with PyTorch (always on CUDA).
     ``dtype``, ``channels_last`` and ``compile`` apply to the PyTorch runtime.
     """

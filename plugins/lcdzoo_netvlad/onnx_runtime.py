@@ -1,8 +1,9 @@
 """Run the backbone with ONNX Runtime on the CPU (the ``runtime=onnxruntime`` option).
 
-On this project's 2-core CPU, ONNX Runtime runs EfficientNet-Lite0 on one 640x192 image about 3x
-faster than PyTorch's eager CPU kernels, and stays fast when other processes load the cores (where
-PyTorch's two OpenMP threads stall each other); see ``benchmarks/bench_encode.py``. The backbone
+On this project's 2-core CPU, a whole stream-mode encode at 640x192 took 16 ms with ONNX Runtime
+against 23 ms with PyTorch's eager kernels on an idle machine (x1.4), and 68 ms against 200-280 ms
+(p95 about 1 s) while other processes loaded the cores, where PyTorch's two OpenMP threads stall
+each other; see ``benchmarks/bench_encode.py``. The backbone
 is exported once per weights file and layer (dynamic batch and image size) into the cache folder,
 written atomically, and reused.
 """
