@@ -170,10 +170,15 @@ class Registrar:
 
 
 class Registry:
-    """Every part that the installed plugins registered, by kind and name."""
+    """Every part that the installed plugins registered, by kind and name.
 
-    def __init__(self, parts: dict[str, dict[str, PartSpec]]):
+    ``broken`` lists the plugins that failed to load (skipped, so one broken package does not
+    stop every command; unknown-name errors mention them).
+    """
+
+    def __init__(self, parts: dict[str, dict[str, PartSpec]], broken: list[str] | None = None):
         self._parts = parts
+        self.broken = list(broken or [])
 
     def names(self, kind: str) -> list[str]:
         """Sorted names of the registered parts of ``kind``."""
@@ -193,9 +198,10 @@ class Registry:
             available = self.names(kind)
             close = difflib.get_close_matches(str(name), available, n=1)
             hint = f" Did you mean '{close[0]}'?" if close else ""
+            broken = f" Plugins that failed to load: {'; '.join(self.broken)}." if self.broken else ""
             raise UnknownPartError(
                 f"unknown {kind} '{name}'.{hint} Available: {', '.join(available) or 'none'}. "
-                "Plugins add more (`python -m lcdzoo.plugins` lists what is installed)."
+                f"Plugins add more (`python -m lcdzoo.plugins` lists what is installed).{broken}"
             ) from None
 
     def check_compatible(self, descriptor: str, index: str) -> None:
@@ -247,24 +253,37 @@ def _entry_points() -> list[tuple[metadata.EntryPoint, str, str]]:
     return sorted(found, key=lambda row: row[0].name)
 
 
-def build_registry(*, entry_points: bool = True, plugins: Iterable[Any] = ()) -> Registry:
+def build_registry(*, entry_points: bool = True, plugins: Iterable[Any] = (), strict: bool | None = None) -> Registry:
     """Discover plugins and collect their parts into a new :class:`Registry`.
 
     ``entry_points=False`` skips installed packages (tests); ``plugins`` adds plugin objects
-    (modules or instances with ``@lcdzoo.hookimpl`` methods) directly.
+    (modules or instances with ``@lcdzoo.hookimpl`` methods) directly. A plugin whose entry point
+    fails to import is skipped with a warning on stderr, unless ``strict`` (or the environment
+    variable ``LCDZOO_STRICT_PLUGINS=1``) makes it an error.
     """
+    import os
+    import sys
+
+    if strict is None:
+        strict = os.environ.get("LCDZOO_STRICT_PLUGINS", "") not in ("", "0")
     pm = pluggy.PluginManager("lcdzoo")
     pm.add_hookspecs(hookspecs)
     provider_of: dict[str, tuple[str, str]] = {}
+    broken: list[str] = []
     if entry_points:
         for ep, dist_name, version in _entry_points():
             try:
                 plugin = ep.load()
-            except Exception as exc:  # a broken third-party package must not hide the others' names
-                raise PluginError(
+            except Exception as exc:  # a broken third-party package must not hide the others' parts
+                message = (
                     f"the lcdzoo plugin '{ep.name}' ({ep.value}) of package '{dist_name}' failed to "
                     f"load: {type(exc).__name__}: {exc}. Fix or uninstall '{dist_name}'."
-                ) from exc
+                )
+                if strict:
+                    raise PluginError(message) from exc
+                print(f"lcdzoo: warning: {message} Its parts are skipped.", file=sys.stderr)
+                broken.append(f"'{ep.name}' of package '{dist_name}' ({type(exc).__name__}: {exc})")
+                continue
             if pm.is_registered(plugin):
                 continue
             pm.register(plugin, name=ep.name)
@@ -286,4 +305,4 @@ def build_registry(*, entry_points: bool = True, plugins: Iterable[Any] = ()) ->
         for impl in sorted(impls, key=lambda i: i.plugin_name):
             provider, version = provider_of.get(impl.plugin_name, (impl.plugin_name, "unknown"))
             impl.function(Registrar(kind, provider, version, parts[kind]))
-    return Registry(parts)
+    return Registry(parts, broken)

@@ -139,3 +139,20 @@ def test_importing_lcdzoo_does_no_work():
     code = "import sys, lcdzoo, lcdzoo.api; print(sorted(m for m in sys.modules if m.startswith('lcdzoo_')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_broken_package_is_skipped_with_a_warning(tmp_path, monkeypatch, capsys):
+    """An installed package whose entry point cannot be imported must not stop every command."""
+    dist = tmp_path / "broken_plugin-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[lcdzoo]\nbroken = no_such_module_anywhere.plugin\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv("LCDZOO_STRICT_PLUGINS", raising=False)
+    r = build_registry()
+    assert "thumbnail" in r.names("descriptor")
+    assert "broken-plugin" in capsys.readouterr().err
+    with pytest.raises(UnknownPartError, match="failed to load: 'broken' of package 'broken-plugin'"):
+        r.get("descriptor", "hog")
+    with pytest.raises(PluginError, match="no_such_module_anywhere"):
+        build_registry(strict=True)
