@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 run: $(STAMP)
-	$(PY) -m lcdzoo descriptor=thumbnail index=faiss_flat
+	$(PY) -m lcdzoo descriptor=netvlad index=faiss_flat
 
 test: $(STAMP)
 	$(PY) -m pytest

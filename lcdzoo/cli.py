@@ -34,6 +34,9 @@ def main() -> None:
 
     @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
     def app(cfg) -> None:
+        import logging
+
+        logging.getLogger("faiss.loader").setLevel(logging.WARNING)  # which SIMD build loaded: noise
         try:
             run_experiment(cfg, registry, Path(HydraConfig.get().runtime.output_dir))
         except LcdzooError as exc:
