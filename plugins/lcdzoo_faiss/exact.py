@@ -202,7 +202,9 @@ def causal_search_blocks(
     order = order[max_ids[order] > 0]
     if order.size == 0:
         return out_s, out_i
-    qnorm = np.linalg.norm(queries.astype(np.float64), axis=1)
+    # float32 norms (pairwise summation, relative error far below the window's 1.5x safety margin),
+    # nudged up: converting the queries to float64 first cost 0.24 s of a 0.97 s batch at d = 4096
+    qnorm = np.linalg.norm(queries, axis=1).astype(np.float64) * (1.0 + 1e-5)
     widths = window(d, qnorm, max_norm, metric)
     xnorm2 = None
     if metric == "l2":
@@ -215,40 +217,26 @@ def causal_search_blocks(
         start += rows
         bmax = max_ids[block]
         m = int(bmax[-1])
-        cols = -(-m // k) * k  # pad to a multiple of k for the strided maxima
-        s = np.full((block.size, cols), -np.inf, dtype=np.float32)
-        np.matmul(queries[block], database[:m].T, out=s[:, :m])
+        s = np.empty((block.size, m), dtype=np.float32)
+        np.matmul(queries[block], database[:m].T, out=s)
         if metric == "l2":
-            s[:, :m] *= 2.0
-            s[:, :m] -= xnorm2[None, :m]
-            s[:, :m] -= np.einsum("ij,ij->i", queries[block], queries[block])[:, None]
+            s *= 2.0
+            s -= xnorm2[None, :m]
+            s -= np.einsum("ij,ij->i", queries[block], queries[block])[:, None]
         lo = int(bmax[0])
         if lo < m:  # causal mask inside the block's last columns
             mask = np.arange(lo, m)[None, :] >= bmax[:, None]
             s[:, lo:m][mask] = -np.inf
-        bound = s.reshape(block.size, cols // k, k).max(axis=1).min(axis=1)  # <= the K-th score
-        thr = np.maximum(bound - widths[block], _FLOOR).astype(np.float32)
+        # the exact K-th score of every row (introselect), then the window below it (module docstring);
+        # a row with fewer than K visible ids has tau = -inf and keeps all of them
+        kk = min(k, m)
+        tau = np.partition(s, m - kk, axis=1)[:, m - kk]
+        thr = np.maximum(tau.astype(np.float64) - widths[block], _FLOOR).astype(np.float32)
         r, c = np.nonzero(s >= thr[:, None])
-        vals = s[r, c]
-        # exact K-th score per row among the candidates (they contain every score >= the K-th)
         counts = np.bincount(r, minlength=block.size)
         offsets = np.concatenate(([0], np.cumsum(counts)))
-        width = int(counts.max())
-        cand = np.full((block.size, width), -1, dtype=np.int64)
-        cval = np.full((block.size, width), -np.inf, dtype=np.float32)
-        pos = np.arange(r.size) - offsets[r]
-        cand[r, pos] = c
-        cval[r, pos] = vals
-        kk = min(k, width)
-        tau = -np.partition(-cval, kk - 1, axis=1)[:, kk - 1]
-        full = counts >= k
-        keep = np.where(full[:, None], cval >= (tau - widths[block])[:, None], cand >= 0)
-        cand[~keep] = -1
-        # compact the kept candidates to the left so the re-scoring width stays small
-        kept = keep.sum(axis=1)
-        width = int(kept.max())
-        left = np.argsort(~keep, axis=1, kind="stable")[:, :width]
-        cand = np.take_along_axis(cand, left, axis=1)
+        cand = np.full((block.size, max(int(counts.max()), 1)), -1, dtype=np.int64)
+        cand[r, np.arange(r.size) - offsets[r]] = c
         bs, bi = select(queries[block], database, cand, k, metric)
         out_s[block], out_i[block] = bs, bi
     return out_s, out_i
