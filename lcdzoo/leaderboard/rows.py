@@ -92,7 +92,9 @@ def row(run: Run, ks: list[int]) -> dict[str, Any]:
     out["index_trained_on"] = m["index_info"].get("trained_on") or "nothing (no training needed)"
     out["weights"] = _weights(m["descriptor_info"])
     out["device"] = _device(m)
-    out["recall_vs_exact@1"] = (m.get("retrieval_recall_vs_exact") or {}).get(str(min(ks))) if ks else None
+    vs_exact = m.get("retrieval_recall_vs_exact") or {}
+    out["recall_vs_exact@1"] = vs_exact.get(str(min(ks))) if ks else None
+    out[f"recall_vs_exact@{max(ks) if ks else 0}"] = vs_exact.get(str(max(ks))) if ks else None
     out.update(provenance(run))
     return out
 

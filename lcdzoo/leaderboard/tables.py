@@ -56,6 +56,9 @@ def columns(ks: list[int]) -> list[tuple[str, str, Any]]:
         ("descriptor", "registered descriptor name", lambda r: r["descriptor"]),
         ("index", "registered index name", lambda r: r["index"]),
         ("filter", "post-retrieval filter", lambda r: r["filter"]),
+        (f"recall vs exact @{kmin}/@{kmax}", "share of exact search's top-K that the index returned (exact: an exact index)",
+         lambda r: "exact" if r.get(f"recall_vs_exact@{kmin}") is None
+         else f"{fmt(r.get(f'recall_vs_exact@{kmin}'))} / {fmt(r.get(f'recall_vs_exact@{kmax}'))}"),
     ]
     for k in ks:
         cols.append((f"AP@{k}", f"average precision of the Fine-Grained Top-{k} PR curve (recall over sum |G(q)|)",
@@ -86,6 +89,7 @@ def sort_value(heading: str, r: dict[str, Any], ks: list[int]) -> Any:
     if heading.startswith("AP@"):
         return r.get(f"ap@{heading[3:]}")
     return {
+        f"recall vs exact @{kmin}/@{kmax}": 1.0 if r.get(f"recall_vs_exact@{kmin}") is None else r.get(f"recall_vs_exact@{kmin}"),
         f"maxR@100%P (K={kmin})": r.get(f"max_recall_100p@{kmin}"),
         f"R@{kmin}": r.get(f"recall_at_n@{kmin}"),
         f"R@{kmax}": r.get(f"recall_at_n@{kmax}"),

@@ -2,4 +2,4 @@
 - "index=faiss_sq8"
 - "dataset=gardens_point"
 - "eval.progress=false"
-- "descriptor.long_side=224"
+- "descriptor.long_side=640"

@@ -7,7 +7,7 @@ descriptor:
   alpha: 0.0
   pca_dim: 4096
   whiten: true
-  long_side: 224
+  long_side: 640
   size: []
   batch_size: 8
   device: auto

@@ -2,5 +2,5 @@
 - "index=faiss_flat"
 - "dataset=world"
 - "eval.progress=false"
-- "descriptor.long_side=224"
+- "descriptor.long_side=640"
 - "dataset.progress=false"

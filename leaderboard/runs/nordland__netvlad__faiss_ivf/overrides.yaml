@@ -1,0 +1,5 @@
+- "descriptor=netvlad"
+- "index=faiss_ivf"
+- "dataset=nordland"
+- "eval.progress=false"
+- "descriptor.long_side=128"

@@ -1,0 +1,70 @@
+descriptor:
+  name: netvlad
+  backbone: efficientnet_lite0
+  checkpoint: ''
+  layer: ''
+  clusters: 64
+  alpha: 0.0
+  pca_dim: 4096
+  whiten: true
+  long_side: 128
+  size: []
+  batch_size: 8
+  device: auto
+  runtime: auto
+  dtype: float32
+  threads: 0
+  channels_last: true
+  compile: false
+  seed: 0
+  fit_images: 1000
+  features_per_image: 100
+  kmeans_iters: 25
+index:
+  name: faiss_sq8
+  factory: SQ8
+  metric: ip
+  nprobe: 16
+  efSearch: 64
+  efConstruction: 40
+  nlist: 0
+  M: 32
+  m: 32
+  dout: 0
+  train_on: training
+  train_size: 20000
+  prefix_size: 1000
+  seed: 0
+  device: cpu
+dataset:
+  name: traverses
+  label: nordland
+  folders:
+  - /work/shared/datasets/nordland/summer
+  - /work/shared/datasets/nordland/winter
+  tolerance: 1
+  drop_first: 17
+  grey: false
+  train_folders:
+  - /work/shared/datasets/gardens_point/day_left
+  - /work/shared/datasets/gardens_point/day_right
+  train_stride: 1
+eval:
+  top_k:
+  - 1
+  - 5
+  - 10
+  - 25
+  exclusion: 100
+  max_dist: 1.5
+  max_angle: 0.3
+  keyframe_stride: 1
+  mode: stream
+  warmup_frames: 5
+  threads: 0
+  batch_size: 16
+  max_frames: 0
+  fit_on: training
+  progress: false
+filter:
+  name: none

@@ -1,0 +1,5 @@
+- "descriptor=netvlad"
+- "index=faiss_sq8"
+- "dataset=nordland"
+- "eval.progress=false"
+- "descriptor.long_side=128"

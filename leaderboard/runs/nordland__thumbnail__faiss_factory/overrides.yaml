@@ -1,4 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_factory"
-- "dataset=nordland"
-- "eval.progress=false"

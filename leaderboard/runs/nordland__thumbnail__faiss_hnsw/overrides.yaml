@@ -1,4 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_hnsw"
-- "dataset=nordland"
-- "eval.progress=false"

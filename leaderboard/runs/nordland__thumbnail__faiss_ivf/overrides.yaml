@@ -1,4 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_ivf"
-- "dataset=nordland"
-- "eval.progress=false"

@@ -1,4 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_ivfpq"
-- "dataset=nordland"
-- "eval.progress=false"

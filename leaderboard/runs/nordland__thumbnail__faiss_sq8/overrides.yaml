@@ -1,4 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_sq8"
-- "dataset=nordland"
-- "eval.progress=false"

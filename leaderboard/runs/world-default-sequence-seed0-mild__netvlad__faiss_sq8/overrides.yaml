@@ -1,0 +1,6 @@
+- "descriptor=netvlad"
+- "index=faiss_sq8"
+- "dataset=world"
+- "eval.progress=false"
+- "descriptor.long_side=640"
+- "dataset.progress=false"

@@ -1,5 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_factory"
-- "dataset=world"
-- "eval.progress=false"
-- "dataset.progress=false"

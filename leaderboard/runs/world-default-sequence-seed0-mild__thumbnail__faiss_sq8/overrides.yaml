@@ -1,5 +1,0 @@
-- "descriptor=thumbnail"
-- "index=faiss_sq8"
-- "dataset=world"
-- "eval.progress=false"
-- "dataset.progress=false"
