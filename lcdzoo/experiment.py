@@ -32,17 +32,23 @@ def _eval_config(cfg: Any) -> EvalConfig:
     return ev  # type: ignore[return-value]
 
 
+def fitting_split(sequence: Sequence, ev: EvalConfig, what: str, more: str = "") -> Sequence:
+    """The frames that ``what`` may be fitted on: the training split, or the sequence when asked."""
+    training = sequence.training_split() if ev.fit_on == "training" else sequence
+    if training is None:
+        raise ConfigError(
+            f"{what} must be fitted, but dataset '{sequence.name}' has no training split. Give one with "
+            f"dataset.train_folders=[DIR,...]{more}, or fit on the evaluated frames with eval.fit_on=sequence "
+            "(the results will say so)."
+        )
+    return training
+
+
 def fit_descriptor(descriptor: Any, sequence: Sequence, ev: EvalConfig, name: str) -> str:
     """Fit on the training split (or, when asked, the evaluated frames); returns what it was fitted on."""
     if not descriptor.needs_fit:
         return "nothing (no fitting needed)"
-    training = sequence.training_split() if ev.fit_on == "training" else sequence
-    if training is None:
-        raise ConfigError(
-            f"descriptor '{name}' must be fitted, but dataset '{sequence.name}' has no training split. "
-            "Give one with dataset.train_folders=[DIR,...], or fit on the evaluated frames with "
-            "eval.fit_on=sequence (the results will say so)."
-        )
+    training = fitting_split(sequence, ev, f"descriptor '{name}'")
     descriptor.fit(training)
     return f"{'training split' if training is not sequence else 'the evaluated sequence'} ({training.name}, {len(training)} frames)"
 
@@ -51,13 +57,7 @@ def train_index(index: Any, descriptor: Any, sequence: Sequence, ev: EvalConfig,
     """Train quantisers on descriptors of the training split, when the index needs it."""
     if not index.needs_training:
         return None
-    training = sequence.training_split() if ev.fit_on == "training" else sequence
-    if training is None:
-        raise ConfigError(
-            f"the index must be trained, but dataset '{sequence.name}' has no training split: give "
-            "dataset.train_folders=[DIR,...], set eval.fit_on=sequence, or train on a prefix of the "
-            "stream if the index offers it (index.train_on=prefix)."
-        )
+    training = fitting_split(sequence, ev, "the index", more=" or train on a prefix of the stream (index.train_on=prefix)")
     parts, dim = [], None
     for start in range(0, len(training), ev.batch_size):
         images = [training.load(i) for i in range(start, min(start + ev.batch_size, len(training)))]

@@ -160,3 +160,22 @@ def test_missing_frame_names_the_file(tmp_path):
     (tmp_path / "001.png").unlink()
     with pytest.raises(DatasetError, match="001.png"):
         seq.load(1)
+
+
+class NeedsFit(BadDescriptor):
+    needs_fit = True
+
+
+def test_fitting_without_a_training_split_says_what_to_do(tmp_path):
+    class P(TestPlugin):
+        @lcdzoo.hookimpl
+        def lcdzoo_register_descriptors(self, registry):
+            registry.add("needs_fit", lambda cfg: NeedsFit("ok"), produces=DENSE)
+
+        @lcdzoo.hookimpl
+        def lcdzoo_register_datasets(self, registry):
+            registry.add("loop", lambda cfg: LoopSequence(lap=60))
+
+    registry = build_registry(plugins=[P()])
+    with pytest.raises(ConfigError, match=r"descriptor 'needs_fit' must be fitted.*dataset.train_folders.*eval.fit_on=sequence"):
+        _run(registry, tmp_path, "descriptor=needs_fit")
