@@ -77,7 +77,7 @@ class PartSpec:
     def make_config(self, values: Any = None) -> PartConfig:
         """Validate ``values`` (a mapping or DictConfig) against the part's config dataclass."""
         from omegaconf import OmegaConf
-        from omegaconf.errors import OmegaConfBaseException
+        from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
         try:
             node = OmegaConf.structured(self.config)
@@ -85,6 +85,11 @@ class PartSpec:
                 node = OmegaConf.merge(node, values)
             node.name = self.name
             return OmegaConf.to_object(node)  # type: ignore[return-value]
+        except MissingMandatoryValue as exc:
+            raise ConfigError(
+                f"{self.kind} '{self.name}' needs {self.kind}.{exc.full_key}=VALUE: a required field "
+                "(`python -m lcdzoo.plugins` lists every field)."
+            ) from None
         except OmegaConfBaseException as exc:
             fields = ", ".join(f.name for f in dataclasses.fields(self.config))
             raise ConfigError(

@@ -156,3 +156,10 @@ def test_a_broken_package_is_skipped_with_a_warning(tmp_path, monkeypatch, capsy
         r.get("descriptor", "hog")
     with pytest.raises(PluginError, match="no_such_module_anywhere"):
         build_registry(strict=True)
+
+
+def test_a_missing_required_field_is_named():
+    from lcdzoo.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"dataset 'kitti' needs dataset.root=VALUE"):
+        build_registry().get("dataset", "kitti").create({})
