@@ -212,7 +212,7 @@ def causal_search_blocks(
     start = 0
     while start < order.size:
         width_cols = int(max_ids[order[min(order.size - 1, start + 15)]])
-        rows = max(16, min(2048, block_elements // max(width_cols, 1)))
+        rows = max(16, min(512, block_elements // max(width_cols, 1)))  # 512: least slack for GEMM speed (measured 2048..256)
         block = order[start : start + rows]
         start += rows
         bmax = max_ids[block]
