@@ -65,14 +65,21 @@ def check_descriptor_output(out: Any, n: int, spec: PartSpec, where: str, dim: i
     return int(out.shape[1])
 
 
-def check_search_output(scores: Any, ids: Any, n: int, k: int, max_id: int, spec: PartSpec, where: str) -> None:
-    """An index must return (n, k) arrays, only ids below max_id, best first."""
+def check_search_output(scores: Any, ids: Any, n: int, k: int, max_id: Any, spec: PartSpec, where: str) -> None:
+    """An index must return (n, k) arrays and only ids below each row's ``max_id`` (a number or one per row)."""
     who = f"index '{spec.name}' (package '{spec.provider}')"
     scores, ids = np.asarray(scores), np.asarray(ids)
     if scores.shape != (n, k) or ids.shape != (n, k):
         raise PluginOutputError(f"{who} returned shapes {scores.shape}/{ids.shape} for {where}; expected ({n}, {k})")
-    if np.any(ids >= max_id) or np.any(ids < -1):
-        raise PluginOutputError(f"{who} returned an id outside [0, {max_id}) for {where}: the exclusion was not applied")
+    bound = np.asarray(max_id).reshape(-1, 1)
+    bad = (ids >= bound) | (ids < -1)
+    if np.any(bad):
+        row = int(np.flatnonzero(bad.any(axis=1))[0])
+        limit = int(bound[row if bound.shape[0] > 1 else 0, 0])
+        raise PluginOutputError(
+            f"{who} returned id {int(ids[row][bad[row]][0])} outside [0, {limit}) for {where} (row {row}): "
+            "the exclusion was not applied inside the search"
+        )
     if np.any(np.isnan(scores)):
         raise PluginOutputError(f"{who} returned NaN scores for {where}")
 
@@ -83,10 +90,6 @@ def _stack(parts: list[Any], kind: str) -> Any:
 
         return sp.vstack(parts, format="csr")
     return np.concatenate(parts, axis=0)
-
-
-def _rows(vectors: Any, start: int, stop: int) -> Any:
-    return vectors[start:stop]
 
 
 class Stream:
@@ -200,7 +203,7 @@ class Stream:
         t0 = clock()
         scores, ids = self.index.search_causal(vectors[q_rows], k, max_ids[q_rows])
         elapsed = (clock() - t0) * 1e3
-        check_search_output(scores, ids, len(q_rows), k, int(max_ids.max(initial=0)), self.ispec, "the batch search")
+        check_search_output(scores, ids, len(q_rows), k, max_ids[q_rows], self.ispec, "the batch search")
         if len(q_rows):
             retrieve[q_rows] = elapsed / len(q_rows)
         return self._result(keyframes, q_rows, ids, scores, decode, encode, retrieve, add, vectors)

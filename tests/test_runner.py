@@ -179,3 +179,13 @@ def test_fitting_without_a_training_split_says_what_to_do(tmp_path):
     registry = build_registry(plugins=[P()])
     with pytest.raises(ConfigError, match=r"descriptor 'needs_fit' must be fitted.*dataset.train_folders.*eval.fit_on=sequence"):
         _run(registry, tmp_path, "descriptor=needs_fit")
+
+
+def test_an_index_that_ignores_the_exclusion_is_caught():
+    from lcdzoo.runner import check_search_output
+
+    spec = build_registry().get("index", "faiss_flat")
+    ids = np.array([[3, 1], [4, 9]])
+    check_search_output(np.zeros((2, 2)), ids, 2, 2, np.array([5, 10]), spec, "a batch")
+    with pytest.raises(PluginOutputError, match=r"id 9 outside \[0, 6\).*row 1"):
+        check_search_output(np.zeros((2, 2)), ids, 2, 2, np.array([5, 6]), spec, "a batch")
