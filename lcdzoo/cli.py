@@ -9,12 +9,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from lcdzoo.errors import LcdzooError
+from lcdzoo.errors import LcdzooError, report
 
 
 def _fail(exc: Exception) -> None:
-    print(f"lcdzoo: error: {exc}", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(report(exc))
 
 
 def main() -> None:

@@ -7,6 +7,17 @@ traceback and exits with status 2.
 
 from __future__ import annotations
 
+import sys
+
+#: Exit status of every lcdzoo command for a user mistake.
+USER_ERROR = 2
+
+
+def report(exc: Exception) -> int:
+    """Print a user error as one line on stderr and return the exit status (no traceback)."""
+    print(f"lcdzoo: error: {exc}", file=sys.stderr)
+    return USER_ERROR
+
 
 class LcdzooError(Exception):
     """A mistake in the user's input, configuration or plugins, with a message that says what to do."""

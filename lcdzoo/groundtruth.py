@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lcdzoo.api import GroundTruthPairs
-from lcdzoo.errors import ConfigError, LcdzooError
+from lcdzoo.errors import ConfigError, LcdzooError, report
 
 
 @dataclass
@@ -138,8 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             write_text_atomic(args.out, "\n".join(lines) + "\n")
             print(f"wrote {args.out}")
     except LcdzooError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return report(exc)
     return 0
 
 

@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from lcdzoo.config import preset_names
-from lcdzoo.errors import LcdzooError
+from lcdzoo.errors import LcdzooError, report
 from lcdzoo.registry import KINDS, Registry, build_registry
 
 _VECTORS = {"dense": "dense vectors", "bow": "bag-of-words vectors"}
@@ -48,8 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         registry = build_registry()
     except LcdzooError as exc:
-        print(f"lcdzoo: error: {exc}", file=sys.stderr)
-        return 2
+        return report(exc)
     sys.stdout.write(describe(registry, args.kind or list(KINDS), args.names))
     return 0
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from lcdzoo.errors import LcdzooError
+from lcdzoo.errors import LcdzooError, report
 
 DEFAULT_ROOT = Path(__file__).resolve().parents[2] / "leaderboard"
 
@@ -31,8 +31,8 @@ def main(argv: list[str] | None = None) -> int:
             made = check(args.root)
             print(f"{args.root}: up to date ({len(made)} files match what publish makes from runs/)")
     except LcdzooError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1 if args.command == "check" else 2
+        status = report(exc)
+        return 1 if args.command == "check" else status  # check: 1 = out of date, as CI expects
     return 0
 
 

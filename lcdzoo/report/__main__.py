@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from lcdzoo.errors import LcdzooError
+from lcdzoo.errors import LcdzooError, report
 
 
 def _group(runs):
@@ -117,8 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         build_report(args.run_dirs, args.out, args.heatmap_frames, args.pairs)
     except LcdzooError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return report(exc)
     return 0
 
 

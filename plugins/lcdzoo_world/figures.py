@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default="default", choices=["default", "tiny"])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    from lcdzoo.errors import LcdzooError
+    from lcdzoo.errors import LcdzooError, report
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -195,8 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         for path in (trajectory(config, out), contact_sheet(config, out)):
             print(f"wrote {path}")
     except LcdzooError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return report(exc)
     return 0
 
 
