@@ -9,8 +9,11 @@ Part 2 (scaling, synthetic clustered vectors, d = 128 by default): for every pre
 to 10^6, time per query (one query at a time, max_id = N - 100), the index's memory, and recall@1
 and @25 against exact search on the same queries.
 
-Run: ``.venv/bin/python benchmarks/bench_retrieval.py`` (about 5-10 minutes on 2 cores);
-``--sizes 1000 10000`` for a quick run. Threads: ``--threads`` (0 = all cores) sets BLAS, OpenMP
+Part 1 reports the best of ``--repeats`` runs of each mode, and measures its floor as often, in
+turn, so that a noisy neighbour on the host slows neither side alone.
+
+Run: ``.venv/bin/python benchmarks/bench_retrieval.py`` (about 10 minutes on 2 cores);
+``--sizes 1000 10000`` or ``--skip-part2`` for a quick run. Threads: ``--threads`` (0 = all cores) sets BLAS, OpenMP
 and torch together (``lcdzoo.threads.limit_threads``).
 """
 
@@ -66,7 +69,8 @@ def read_bandwidth(threads: int, nbytes: int = 1 << 28) -> float:
 
 
 def gemm_rate(d: int) -> float:
-    """FLOP/s of a float32 matrix product shaped like the batch mode's blocks (best of 3)."""
+    """FLOP/s of a float32 matrix product shaped like the batch mode's largest blocks (best of 3);
+    of the shapes measured (128..4096 rows and columns) this one runs fastest, so the floor is strict."""
     rng = np.random.default_rng(0)
     a = rng.standard_normal((1024, d), dtype=np.float32)
     b = rng.standard_normal((4096, d), dtype=np.float32)
@@ -78,7 +82,21 @@ def gemm_rate(d: int) -> float:
     return 2.0 * 1024 * 4096 * d / best
 
 
-def part1(registry, n: int, dims: list[int], k: int, exclusion: int, threads: int) -> list[str]:
+def stream_pass(index, x: np.ndarray, max_ids: np.ndarray, k: int) -> tuple[float, np.ndarray]:
+    """One pass of the stream (search the past, then add); the seconds spent in ``search`` only."""
+    t_total = 0.0
+    ids = np.full((len(x), k), -1, np.int64)
+    for t in range(len(x)):
+        if max_ids[t] > 0:
+            t0 = time.perf_counter()
+            _, ids[t] = (a[0] for a in index.search(x[t : t + 1], k, int(max_ids[t])))
+            t_total += time.perf_counter() - t0
+        index.add(x[t : t + 1])
+    return t_total, ids
+
+
+def part1(registry, n: int, dims: list[int], k: int, exclusion: int, threads: int, repeats: int) -> list[str]:
+    """Best of ``repeats`` for every timing and every floor, measured in turn (the host is noisy)."""
     bw = read_bandwidth(threads)
     rows = [f"read bandwidth (256 MiB array, {threads} threads): {bw / 1e9:.1f} GB/s"]
     rows.append(
@@ -89,33 +107,38 @@ def part1(registry, n: int, dims: list[int], k: int, exclusion: int, threads: in
         max_ids = np.maximum(np.arange(n) - exclusion, 0)
         q = np.flatnonzero(max_ids > 0)
         scanned = float(max_ids.sum()) * d * 4
-        mem_floor = scanned / bw
         results = {}
         for kernel in ("blas", "faiss"):
-            index = registry.get("index", "faiss_flat").create({"kernel": kernel})
-            t_total = 0.0
-            ids = np.full((n, k), -1, np.int64)
-            for t in range(n):
-                if max_ids[t] > 0:
-                    t0 = time.perf_counter()
-                    _, ids[t] = (a[0] for a in index.search(x[t : t + 1], k, int(max_ids[t])))
-                    t_total += time.perf_counter() - t0
-                index.add(x[t : t + 1])
-            results[kernel] = ids
+            best = np.inf
+            for _ in range(repeats):
+                bw = max(bw, read_bandwidth(threads)) if repeats > 1 else bw
+                index = registry.get("index", "faiss_flat").create({"kernel": kernel})
+                t_total, results[kernel] = stream_pass(index, x, max_ids, k)
+                best = min(best, t_total)
+            mem_floor = scanned / bw
             rows.append(
-                f"{d:>5} {'stream, kernel=' + kernel:<22} {t_total:>9.3f} {mem_floor:>9.3f} "
-                f"{t_total / mem_floor:>6.2f} {t_total / PAPER_RETRIEVAL_S:>16.2f}x"
+                f"{d:>5} {'stream, kernel=' + kernel:<22} {best:>9.3f} {mem_floor:>9.3f} "
+                f"{best / mem_floor:>6.2f} {best / PAPER_RETRIEVAL_S:>16.2f}x"
             )
-        rate = gemm_rate(d)
+        queries, query_max = x[q], max_ids[q]  # the caller's arrays, made before the clock starts
+        rate, t_batch, stages = 0.0, np.inf, {}
+        for _ in range(max(repeats, 3)):
+            rate = max(rate, gemm_rate(d))
+            timings: dict[str, float] = {}
+            t0 = time.perf_counter()
+            _, bids = index.search_causal(queries, k, query_max, timings=timings)
+            if time.perf_counter() - t0 < t_batch:
+                t_batch, stages = time.perf_counter() - t0, timings
         gemm_floor = 2.0 * d * float(max_ids.sum()) / rate
-        t0 = time.perf_counter()
-        _, bids = index.search_causal(x[q], k, max_ids[q])
-        t_batch = time.perf_counter() - t0
         same = np.array_equal(bids, results["faiss"][q]) and np.array_equal(results["blas"], results["faiss"])
         rows.append(
             f"{d:>5} {'batch (GEMM + mask)':<22} {t_batch:>9.3f} {gemm_floor:>9.3f} "
             f"{t_batch / gemm_floor:>6.2f} {t_batch / PAPER_RETRIEVAL_S:>16.2f}x"
             f"   GEMM {rate / 1e9:.0f} GFLOP/s; identical to the stream: {same}"
+        )
+        rows.append(
+            f"{'':>5} {'  of which':<22} "
+            + ", ".join(f"{name} {sec:.3f} s ({sec / gemm_floor:.2f})" for name, sec in stages.items())
         )
     return rows
 
@@ -199,14 +222,18 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=200)
     ap.add_argument("--train-size", type=int, default=20_000)
     ap.add_argument("--skip-part1", action="store_true")
+    ap.add_argument("--skip-part2", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3, help="part 1: best of this many runs, floors too")
     args = ap.parse_args()
     registry = build_registry()
     with limit_threads(args.threads) as threads:
         print(f"threads: {threads}")
         if not args.skip_part1:
             print(f"\n== Part 1: N = {args.frames}, exclusion 100, K = 25 ==")
-            for row in part1(registry, args.frames, args.dims, 25, 100, threads):
+            for row in part1(registry, args.frames, args.dims, 25, 100, threads, args.repeats):
                 print(row, flush=True)
+        if args.skip_part2:
+            return
         print(f"\n== Part 2: scaling, d = {args.scaling_dim}, {args.queries} queries, K = 25, exact = faiss_flat ==")
         part2(registry, args.sizes, args.scaling_dim, 25, args.queries, args.train_size)
 

@@ -39,7 +39,7 @@ def run_stream(x: np.ndarray, k: int, exclusion: int, **cfg) -> tuple[np.ndarray
 
 
 @pytest.mark.parametrize("metric", ["ip", "l2"])
-@pytest.mark.parametrize("d,k", [(8, 1), (64, 5), (300, 25)])
+@pytest.mark.parametrize("d,k", [(4, 3), (8, 1), (12, 70), (64, 5), (300, 25)])
 def test_batch_equals_stream_for_both_kernels(metric, d, k):
     x = hard_vectors(600, d, seed=d + k)
     exclusion = 15
@@ -91,3 +91,31 @@ def test_pair_scores_do_not_depend_on_the_batch():
     together = exact.pair_scores(x[:1], x, ids[None, :], "ip")[0]
     alone = np.array([exact.pair_scores(x[:1], x, ids[None, j : j + 1], "ip")[0, 0] for j in range(200)])
     assert np.array_equal(together, alone)
+
+
+@pytest.mark.parametrize("metric", ["ip", "l2"])
+def test_batch_equals_stream_on_random_prefixes(metric):
+    """Any order of queries, repeated and empty prefixes, K above the 64 residue groups, tiny blocks."""
+    rng = np.random.default_rng(11)
+    x = hard_vectors(900, 48, seed=7)
+    index = FaissFlat(FlatConfig(metric=metric, batch_block=2048))
+    index.add(x)
+    for k in (1, 25, 80):
+        queries = x[rng.integers(0, len(x), 150)]
+        max_ids = rng.integers(0, len(x) + 50, 150)
+        max_ids[:10] = max_ids[10]  # one prefix shared by several queries
+        max_ids[10:13] = [0, 1, k]
+        s, i = index.search_causal(queries, k, max_ids)
+        for r in range(len(queries)):
+            es, ei = index.search(queries[r : r + 1], k, int(max_ids[r]))
+            assert np.array_equal(i[r], ei[0]), (k, r, int(max_ids[r]))
+            assert np.array_equal(s[r].view(np.int32), es[0].view(np.int32))
+
+
+def test_batch_stage_timings_are_reported():
+    x = hard_vectors(400, 32, seed=2)
+    index = FaissFlat(FlatConfig())
+    index.add(x)
+    timings: dict[str, float] = {}
+    index.search_causal(x, 5, np.arange(len(x)), timings=timings)
+    assert set(timings) == {"scores", "window", "rescore"} and all(t >= 0 for t in timings.values())

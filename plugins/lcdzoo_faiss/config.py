@@ -14,14 +14,15 @@ from lcdzoo.api import PartConfig
 
 @dataclass
 class FlatConfig(PartConfig):
-    """Exact search. ``kernel``: ``faiss`` (Faiss's ``IndexFlat`` with ``IDSelectorRange``, one
-    thread per query: robust on a shared machine) or ``blas`` (a matrix-vector product over the
-    prefix on BLAS's thread pool: up to 2x faster on an idle machine, but 10x slower when other
-    processes load the cores); both return identical candidates (see ``lcdzoo_faiss.exact``)."""
+    """Exact search. ``kernel``: ``faiss`` (Faiss's SIMD distance kernel over the prefix ``[0, max_id)``
+    on the calling thread: robust on a shared machine) or ``blas`` (a matrix-vector product over the
+    prefix on BLAS's thread pool: faster on an idle machine when the prefix fits in cache, but 10x
+    slower when other processes load the cores); both return identical candidates (see
+    ``lcdzoo_faiss.exact``). ``batch_block``: floats per block of the batch mode's score matrix."""
 
     metric: str = "ip"  # "ip" (inner product, cosine on normalised vectors) or "l2"
     kernel: str = "faiss"  # "faiss" or "blas"
-    batch_block: int = 4194304  # batch mode: floats per block of the score matrix (16 MiB)
+    batch_block: int = 8388608  # batch mode: floats per block of the score matrix (32 MiB)
 
 
 @dataclass

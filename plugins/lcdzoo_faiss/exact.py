@@ -18,11 +18,19 @@ How results are made identical *by construction*:
    (score descending, id ascending). Both paths therefore return the same ids and bit-identical scores.
 
 The window is a few candidates wider than K in practice (``E`` is about 5e-4 in cosine at d = 4096).
+Where Faiss's row scan already calls that pair function (every dimension but a few small ones,
+probed by :func:`scan_is_reference`), the stream's scores are the reference and need no window.
+
+Batch mode (:func:`causal_search_blocks`) tiles the causal triangle with GEMMs (:func:`_staircase`),
+bounds each row's K-th score from below with maxima of strided column groups, reads again only the
+groups that reach the window (:func:`_window_candidates`), and re-scores those candidates.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
+import time
 from collections.abc import Iterator
 
 import faiss
@@ -40,20 +48,23 @@ def gamma(n: int) -> float:
 
 
 def window(d: int, query_norm: float | np.ndarray, max_norm: float, metric: str) -> float | np.ndarray:
-    """Half-width ``2E`` of the candidate window below the K-th score (see the module docstring)."""
+    """Half-width ``2E`` of the candidate window below the K-th score (see the module docstring).
+
+    ``query_norm``: a float, or a float64 array of norms for one window per query.
+    """
     if metric == "ip":
-        magnitude = np.asarray(query_norm, dtype=np.float64) * max_norm
-        bound = gamma(d + 2) * magnitude
+        bound = gamma(d + 2) * (query_norm * max_norm)
     else:
-        magnitude = (np.asarray(query_norm, dtype=np.float64) + max_norm) ** 2
-        bound = gamma(d + 4) * magnitude
+        bound = gamma(d + 4) * (query_norm + max_norm) ** 2
     return 2.0 * (2.0 * _SAFETY * bound) + 1e-30  # 2E, with E covering both kernels' errors
 
 
 @contextlib.contextmanager
-def single_thread(work: int, threshold: int = 1 << 20) -> Iterator[None]:
-    """Run a small Faiss call on one OpenMP thread: for tiny work, waking a thread pool costs more
-    (milliseconds on a loaded machine) than the call itself. Results do not depend on thread count."""
+def single_thread(work: int, threshold: int = 1 << 28) -> Iterator[None]:
+    """Run a Faiss call of less than ``threshold`` multiply-adds on one OpenMP thread: waking a pool
+    costs more than small work (milliseconds on a loaded machine), and right after a BLAS call
+    OpenMP's workers spin against BLAS's on the same cores (measured in the batch mode's re-scoring:
+    46 ms on one thread, 70 ms on two at d = 4096). Results do not depend on the thread count."""
     if work >= threshold:
         yield
         return
@@ -111,12 +122,85 @@ def select(
     return out_s, out_i
 
 
-def kth_largest(scores: np.ndarray, k: int) -> float:
-    """The ``k``-th largest value of a 1-D array (its length is at least ``k``)."""
-    if k == 1:
-        return float(scores.max())
-    n = scores.shape[0]
-    return float(np.partition(scores, n - k)[n - k])
+def select_one(
+    query: np.ndarray,
+    database: np.ndarray,
+    scores: np.ndarray,
+    k: int,
+    max_id: int,
+    metric: str,
+    max_norm: float,
+    reference: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Top-``k`` ``(1, k)`` of one query from its prefix scores ``scores[:max_id]``.
+
+    ``reference``: the scores already are :func:`pair_scores`'s values, so the top-K (ties by lower
+    id) is taken from them directly; otherwise the window below the K-th score is re-scored with that
+    kernel first, as :func:`select` does. Few numpy calls: this runs once per stream frame.
+    """
+    d = database.shape[1]
+    if max_id <= k:
+        cand = np.arange(max_id, dtype=np.int64)
+    else:
+        tau = float(np.partition(scores, max_id - k)[max_id - k])
+        if not reference:
+            query_norm = math.sqrt(float(np.dot(query, query))) * (1.0 + 1e-5)
+            tau -= window(d, query_norm, max_norm, metric)
+        cand = np.flatnonzero(scores >= np.float32(tau))
+    if reference:
+        ref = scores[cand]
+    else:
+        ref = np.empty(cand.size, dtype=np.float32)
+        sp = faiss.swig_ptr
+        threads = faiss.omp_get_max_threads()
+        faiss.omp_set_num_threads(1)  # an OpenMP team for one row would spin against BLAS's workers
+        try:
+            if metric == "ip":
+                faiss.fvec_inner_products_by_idx(sp(ref), sp(query), sp(database), sp(cand), d, 1, cand.size)
+            else:
+                faiss.fvec_L2sqr_by_idx(sp(ref), sp(query), sp(database), sp(cand), d, 1, cand.size)
+                np.negative(ref, out=ref)
+        finally:
+            faiss.omp_set_num_threads(threads)
+    order = np.lexsort((cand, -ref))[:k]
+    if order.size == k:
+        return ref[order][None, :], cand[order][None, :]
+    out_s = np.full((1, k), -np.inf, dtype=np.float32)
+    out_i = np.full((1, k), -1, dtype=np.int64)
+    out_s[0, : order.size] = ref[order]
+    out_i[0, : order.size] = cand[order]
+    return out_s, out_i
+
+
+_SCAN_IS_REFERENCE: dict[tuple[int, str], bool] = {}
+
+
+def scan_is_reference(d: int, metric: str) -> bool:
+    """Whether Faiss's row scan (``fvec_*_ny``) gives :func:`pair_scores`'s values bit for bit at ``d``.
+
+    It does where both call the same pair kernel. Faiss has its own ``ny`` kernels for a few small
+    dimensions (2, 4, 8 and 12 in Faiss 1.16) that round differently, some only on the rows of a
+    tail, so the probe scans every row count from 1 to 33 over rows of a wide dynamic range, once
+    per dimension, rather than trusting a list that another Faiss version could change.
+    """
+    key = (d, metric)
+    if key not in _SCAN_IS_REFERENCE:
+        rng = np.random.default_rng(d)
+        n = 33
+        rows = (rng.standard_normal((n, d)) * 10.0 ** rng.uniform(-2, 2, (n, d))).astype(np.float32)
+        query = (rng.standard_normal(d) * 10.0 ** rng.uniform(-2, 2, d)).astype(np.float32)
+        pairs = pair_scores(query[None, :], rows, np.arange(n, dtype=np.int64)[None, :], metric)[0]
+        if metric == "l2":
+            pairs = -pairs
+        scan = faiss.fvec_inner_products_ny if metric == "ip" else faiss.fvec_L2sqr_ny
+        scanned = np.empty(n, dtype=np.float32)
+        sp = faiss.swig_ptr
+        same = True
+        for count in range(1, n + 1):
+            scan(sp(scanned), sp(query), sp(rows), d, count)
+            same &= bool(np.array_equal(scanned[:count].view(np.int32), pairs[:count].view(np.int32)))
+        _SCAN_IS_REFERENCE[key] = same
+    return _SCAN_IS_REFERENCE[key]
 
 
 def prefix_search_blas(
@@ -140,40 +224,117 @@ def prefix_search_blas(
         s *= 2.0
         s -= n2
         s -= np.float32(q @ q)
-    if max_id <= k:
-        cand = np.arange(max_id, dtype=np.int64)
-    else:
-        tau = kth_largest(s, k)
-        w = window(database.shape[1], float(np.linalg.norm(q.astype(np.float64))), max_norm, metric)
-        cand = np.flatnonzero(s >= tau - w).astype(np.int64)
-    return select(q[None, :], database, cand[None, :], k, metric)
+    return select_one(q, database, s, k, max_id, metric, max_norm)
 
 
-def prefix_search_faiss(
-    index: faiss.Index, database: np.ndarray, query: np.ndarray, k: int, max_id: int, metric: str, max_norm: float
+def prefix_search_scan(
+    database: np.ndarray, query: np.ndarray, k: int, max_id: int, metric: str, max_norm: float, scratch: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact top-``k`` of one query with Faiss's flat search and ``IDSelectorRange(0, max_id)``.
+    """Exact top-``k`` of one query among ``database[:max_id]`` with Faiss's SIMD distance kernel.
 
-    Fetches ``k`` plus a margin, widening until the window below the K-th score is complete.
+    ``fvec_inner_products_ny`` / ``fvec_L2sqr_ny`` scan the contiguous prefix on the calling thread
+    (no thread pool to wake, so other processes on the cores cost it only their share), writing
+    into ``scratch`` (at least ``max_id`` floats). The prefix is the exclusion: later ids are never read.
+    Measured against ``IndexFlat.search`` with ``IDSelectorRange``: 0.46 s vs 0.98 s for the
+    4441 queries of a 4541-frame stream at d = 256 (its heap and selector cost per id).
     """
-    q = np.ascontiguousarray(query, dtype=np.float32).reshape(1, -1)
-    params = faiss.SearchParameters(sel=faiss.IDSelectorRange(0, max_id))
-    w = window(database.shape[1], float(np.linalg.norm(q.astype(np.float64))), max_norm, metric)
-    fetch = min(max_id, k + max(8, k))
-    while True:
-        with single_thread(0):  # one query runs on one thread anyway
-            dist, ids = index.search(q, fetch, params=params)
-        s = dist[0] if metric == "ip" else -dist[0]
-        found = int((ids[0] >= 0).sum())
-        if found <= k:
-            cand = ids[0][:found]
-            break
-        tau = s[k - 1]
-        if fetch >= max_id or s[fetch - 1] < tau - w:
-            cand = ids[0][(s >= tau - w) & (ids[0] >= 0)]
-            break
-        fetch = min(max_id, fetch * 4)
-    return select(q, database, cand[None, :].astype(np.int64), k, metric)
+    q = np.ascontiguousarray(query, dtype=np.float32).reshape(-1)
+    s = scratch[:max_id]
+    sp = faiss.swig_ptr
+    if metric == "ip":
+        faiss.fvec_inner_products_ny(sp(s), sp(q), sp(database), database.shape[1], max_id)
+    else:
+        faiss.fvec_L2sqr_ny(sp(s), sp(q), sp(database), database.shape[1], max_id)
+        np.negative(s, out=s)
+    reference = scan_is_reference(database.shape[1], metric)
+    return select_one(q, database, s, k, max_id, metric, max_norm, reference)
+
+
+_GROUPS = 64  # level-2 column groups (residues mod 64): the K-th largest of their maxima bounds tau
+_LEVEL1 = 8  # columns per level-1 group: the gathered slice per hot (row, group) pair
+_ROWS = 1024  # query rows per block at most: GEMM rate rises with rows (512: 258, 1024: 289 GFLOP/s at d = 4096)
+_LEAF = 256  # rows of the staircase's smallest tiles: the masked slack is about LEAF/2 columns per row
+
+
+def _layout(m: int, k: int) -> tuple[int, int, int]:
+    """Padded width ``L1 * L2 * G2 >= m`` of a block's score rows, with ``G2 >= k`` residue groups."""
+    g2 = max(_GROUPS, k)
+    l2 = max(1, -(-m // (_LEVEL1 * g2)))
+    return _LEVEL1, l2, g2
+
+
+def _staircase(a: int, b: int, c0: int, bmax: np.ndarray, leaves: list[tuple[int, int, int]], tiles: list) -> None:
+    """Cover rows ``[a, b)`` (sorted by ``bmax``), columns ``[c0, bmax[row])``, with few large GEMM tiles.
+
+    The columns every row of the range sees form one rectangle; the rest is a staircase that splits
+    into two halves, down to leaves of ``_LEAF`` rows computed whole and masked. The masked slack is
+    therefore about ``_LEAF / 2`` columns per row, while most of the work is in tiles of 512+ rows.
+    """
+    first = int(bmax[a])
+    if first > c0:
+        tiles.append((a, b, c0, first))
+    if b - a <= _LEAF:
+        top = int(bmax[b - 1])
+        if top > first:
+            tiles.append((a, b, first, top))
+        leaves.append((a, b, top))
+        return
+    mid = (a + b) // 2
+    _staircase(a, mid, first, bmax, leaves, tiles)
+    _staircase(mid, b, first, bmax, leaves, tiles)
+
+
+def _block_scores(
+    buf: np.ndarray, qb: np.ndarray, database: np.ndarray, bmax: np.ndarray, metric: str,
+    xnorm2: np.ndarray | None,
+) -> None:
+    """Fill ``buf`` (rows of queries ``qb`` sorted by ``bmax``) with scores; -inf where not visible."""
+    leaves: list[tuple[int, int, int]] = []
+    tiles: list[tuple[int, int, int, int]] = []
+    _staircase(0, buf.shape[0], 0, bmax, leaves, tiles)
+    for a, b, c0, c1 in tiles:
+        np.matmul(qb[a:b], database[c0:c1].T, out=buf[a:b, c0:c1])
+    if metric == "l2":
+        view = buf[:, : int(bmax[-1])]  # a leaf's columns past its own top are filled just below
+        view *= 2.0
+        view -= xnorm2[None, : view.shape[1]]
+        view -= np.einsum("ij,ij->i", qb, qb)[:, None]
+    for a, b, top in leaves:
+        buf[a:b, top:] = -np.inf
+        first = int(bmax[a])
+        if first < top:  # the causal mask inside the leaf's own columns
+            hidden = np.arange(first, top)[None, :] >= bmax[a:b, None]
+            np.copyto(buf[a:b, first:top], -np.inf, where=hidden)
+
+
+def _window_candidates(buf: np.ndarray, layout: tuple[int, int, int], k: int, widths: np.ndarray) -> np.ndarray:
+    """Ids of every score within the window below each row's K-th best, -1 padded ``(rows, m)``.
+
+    Two reductions over strided column groups give, per row, the maxima of ``G2 >= k`` disjoint
+    groups; the K-th largest of those is a lower bound ``lb <= tau`` (K distinct entries reach it), and
+    it is tight when the best scores are spread over different residues, as runs of neighbouring frames
+    are. Only the level-1 groups whose maximum reaches ``lb - w`` are read again, so apart from the two
+    reductions the work is proportional to the candidates, not to the block.
+    """
+    l1, l2, g2 = layout
+    rows = buf.shape[0]
+    g1 = l2 * g2
+    cube = buf.reshape(rows, l1, g1)
+    level1 = cube.max(axis=1)
+    level2 = level1.reshape(rows, l2, g2).max(axis=1)
+    lb = np.partition(level2, g2 - k, axis=1)[:, g2 - k]
+    thr = np.maximum(lb.astype(np.float64) - widths, _FLOOR).astype(np.float32)
+    hot = np.flatnonzero(level1 >= thr[:, None])
+    hot_rows, hot_groups = np.divmod(hot, g1)
+    values = cube[hot_rows, :, hot_groups]  # (hot, l1)
+    pair, member = np.divmod(np.flatnonzero(values >= thr[hot_rows, None]), l1)  # 1-D: 10x faster than 2-D
+    cand_rows = hot_rows[pair]  # non-decreasing: flatnonzero and nonzero run in row-major order
+    cand_cols = hot_groups[pair] + g1 * member
+    counts = np.bincount(cand_rows, minlength=rows)
+    offsets = np.concatenate(([0], np.cumsum(counts)))
+    cand = np.full((rows, max(int(counts.max()), 1)), -1, dtype=np.int64)
+    cand[cand_rows, np.arange(cand_rows.size) - offsets[cand_rows]] = cand_cols
+    return cand
 
 
 def causal_search_blocks(
@@ -183,15 +344,17 @@ def causal_search_blocks(
     max_ids: np.ndarray,
     metric: str,
     max_norm: float,
-    block_elements: int = 1 << 22,
+    block_elements: int = 1 << 23,
     norms2: np.ndarray | None = None,
+    timings: dict[str, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact top-``k`` of every query ``i`` among ``database[:max_ids[i]]``: blocked GEMM + causal mask.
 
-    Queries are processed in order of ``max_ids`` in blocks whose score matrix holds about
-    ``block_elements`` floats; each block multiplies against the prefix its last query may see, masks
-    the ids a query may not see, and keeps the candidate window (module docstring) found with a cheap
-    lower bound of the K-th score: the smallest of K strided column maxima (K distinct entries).
+    Queries are processed in order of ``max_ids`` in blocks of at most ``_ROWS`` rows whose score
+    matrix holds about ``block_elements`` floats. Each block is scored against the prefix its rows may
+    see (:func:`_block_scores`), the candidate window (module docstring) is found without a full sort
+    (:func:`_window_candidates`), and the candidates are re-scored with the fixed pair kernel.
+    ``timings``, when given, receives the seconds of each stage ("scores", "window", "rescore").
     """
     queries = np.ascontiguousarray(queries, dtype=np.float32)
     n, d = queries.shape
@@ -202,41 +365,36 @@ def causal_search_blocks(
     order = order[max_ids[order] > 0]
     if order.size == 0:
         return out_s, out_i
-    # float32 norms (pairwise summation, relative error far below the window's 1.5x safety margin),
-    # nudged up: converting the queries to float64 first cost 0.24 s of a 0.97 s batch at d = 4096
-    qnorm = np.linalg.norm(queries, axis=1).astype(np.float64) * (1.0 + 1e-5)
-    widths = window(d, qnorm, max_norm, metric)
     xnorm2 = None
     if metric == "l2":
         xnorm2 = np.einsum("ij,ij->i", database, database) if norms2 is None else norms2
+    blocks = []
     start = 0
     while start < order.size:
         width_cols = int(max_ids[order[min(order.size - 1, start + 15)]])
-        rows = max(16, min(512, block_elements // max(width_cols, 1)))  # 512: least slack for GEMM speed (measured 2048..256)
-        block = order[start : start + rows]
+        rows = max(16, min(_ROWS, block_elements // max(width_cols, 1)))
+        blocks.append(order[start : start + rows])
         start += rows
+    # one buffer for every block, touched once: growing it block by block paid page faults each time
+    storage = np.empty(max(b.size * int(np.prod(_layout(int(max_ids[b[-1]]), k))) for b in blocks), dtype=np.float32)
+    for block in blocks:
         bmax = max_ids[block]
-        m = int(bmax[-1])
-        s = np.empty((block.size, m), dtype=np.float32)
-        np.matmul(queries[block], database[:m].T, out=s)
-        if metric == "l2":
-            s *= 2.0
-            s -= xnorm2[None, :m]
-            s -= np.einsum("ij,ij->i", queries[block], queries[block])[:, None]
-        lo = int(bmax[0])
-        if lo < m:  # causal mask inside the block's last columns
-            mask = np.arange(lo, m)[None, :] >= bmax[:, None]
-            s[:, lo:m][mask] = -np.inf
-        # the exact K-th score of every row (introselect), then the window below it (module docstring);
-        # a row with fewer than K visible ids has tau = -inf and keeps all of them
-        kk = min(k, m)
-        tau = np.partition(s, m - kk, axis=1)[:, m - kk]
-        thr = np.maximum(tau.astype(np.float64) - widths[block], _FLOOR).astype(np.float32)
-        r, c = np.nonzero(s >= thr[:, None])
-        counts = np.bincount(r, minlength=block.size)
-        offsets = np.concatenate(([0], np.cumsum(counts)))
-        cand = np.full((block.size, max(int(counts.max()), 1)), -1, dtype=np.int64)
-        cand[r, np.arange(r.size) - offsets[r]] = c
-        bs, bi = select(queries[block], database, cand, k, metric)
-        out_s[block], out_i[block] = bs, bi
+        in_order = int(block[-1]) - int(block[0]) == block.size - 1 and bool(np.all(np.diff(block) == 1))
+        qb = queries[int(block[0]) : int(block[-1]) + 1] if in_order else queries[block]  # in order: no copy
+        # float32 norms (pairwise summation: relative error far below the window's 1.5x safety margin),
+        # nudged up; float64 copies of the queries cost 0.24 s of a 0.97 s batch at d = 4096
+        widths = window(d, np.linalg.norm(qb, axis=1).astype(np.float64) * (1.0 + 1e-5), max_norm, metric)
+        layout = _layout(int(bmax[-1]), k)
+        buf = storage[: block.size * int(np.prod(layout))].reshape(block.size, -1)
+        t0 = time.perf_counter()
+        _block_scores(buf, qb, database, bmax, metric, xnorm2)
+        t1 = time.perf_counter()
+        cand = _window_candidates(buf, layout, k, widths)
+        t2 = time.perf_counter()
+        # re-scored on one thread: Faiss's OpenMP workers and BLAS's, alternating, spin against each
+        # other on two cores (measured: re-scoring 46 -> 70 ms and the GEMMs slower at d = 4096)
+        out_s[block], out_i[block] = select(qb, database, cand, k, metric)
+        if timings is not None:
+            for name, seconds in (("scores", t1 - t0), ("window", t2 - t1), ("rescore", time.perf_counter() - t2)):
+                timings[name] = timings.get(name, 0.0) + seconds
     return out_s, out_i

@@ -1,9 +1,9 @@
 """``faiss_flat``: exact nearest-neighbour search, the past only, in the stream and in batch mode.
 
 The vectors live in a Faiss ``IndexFlat``. A stream search scans only the prefix ``[0, max_id)``
-(``kernel=faiss``, the default: ``IndexFlat.search`` with ``IDSelectorRange(0, max_id)``, one
-thread per query; ``kernel=blas``: a matrix-vector product over the prefix view on BLAS's threads),
-so the ``k`` result slots are never spent on recent frames. :meth:`FaissFlat.search_causal`
+(``kernel=faiss``, the default: Faiss's SIMD distance kernel over the contiguous prefix on the
+calling thread; ``kernel=blas``: a matrix-vector product over the prefix view on BLAS's threads),
+so later ids are never read and the ``k`` result slots are never spent on recent frames. :meth:`FaissFlat.search_causal`
 evaluates all queries at once with blocked matrix products and a causal mask. All three paths
 return identical ids and bit-identical scores (``lcdzoo_faiss.exact`` says why). Scores are
 higher-is-better: the inner product (cosine on L2-normalised vectors) or, for ``metric=l2``, the
@@ -43,8 +43,10 @@ class FaissFlat(Index):
         self.kernel = config.kernel
         self.batch_block = int(config.batch_block)
         self._index: faiss.Index | None = None
+        self._view: np.ndarray | None = None
         self._max_norm = 0.0
         self._norms2 = np.zeros(0, dtype=np.float32)  # squared norms (l2), capacity grows by doubling
+        self._scratch = np.zeros(0, dtype=np.float32)  # one query's prefix scores, capacity grows by doubling
 
     def _ensure(self, d: int) -> faiss.Index:
         if self._index is None:
@@ -59,19 +61,24 @@ class FaissFlat(Index):
         """A zero-copy ``(n, d)`` view of the stored vectors (valid until the next :meth:`add`)."""
         if self._index is None or self._index.ntotal == 0:
             return np.zeros((0, 0 if self._index is None else self._index.d), dtype=np.float32)
-        n, d = int(self._index.ntotal), int(self._index.d)
-        return faiss.rev_swig_ptr(self._index.get_xb(), n * d).reshape(n, d)
+        if self._view is None:  # made once per add: the stream asks for it every frame
+            n, d = int(self._index.ntotal), int(self._index.d)
+            self._view = faiss.rev_swig_ptr(self._index.get_xb(), n * d).reshape(n, d)
+        return self._view
 
     def add(self, vectors: np.ndarray) -> None:
         vectors = np.ascontiguousarray(vectors, dtype=np.float32)
         if vectors.ndim != 2:
             raise PluginOutputError(f"faiss_flat: expected (n, d) vectors, got shape {vectors.shape}")
         self._ensure(vectors.shape[1]).add(vectors)
+        self._view = None  # the add may have moved the storage
         if len(vectors):
             norms = np.linalg.norm(vectors.astype(np.float64), axis=1)
             self._max_norm = max(self._max_norm, float(norms.max()))
             if self.metric == "l2":
                 self._store_norms2(np.einsum("ij,ij->i", vectors, vectors))
+            if len(self) > self._scratch.shape[0]:
+                self._scratch = np.zeros(max(len(self), 2 * self._scratch.shape[0], 1024), dtype=np.float32)
 
     def _store_norms2(self, values: np.ndarray) -> None:
         start = len(self) - len(values)
@@ -90,8 +97,10 @@ class FaissFlat(Index):
         max_id = min(int(max_id), len(self))
         if max_id <= 0 or k <= 0:
             return self._empty(n, max(k, 0))
-        index = self._ensure(queries.shape[1])
+        self._ensure(queries.shape[1])
         db = self.database()
+        if n == 1 and self.kernel == "faiss":  # the stream's call, once per frame: nothing around it
+            return exact.prefix_search_scan(db, queries[0], k, max_id, self.metric, self._max_norm, self._scratch)
         scores, ids = self._empty(n, k)
         for i in range(n):
             if self.kernel == "blas":
@@ -99,12 +108,16 @@ class FaissFlat(Index):
                     db, queries[i], k, max_id, self.metric, self._max_norm, self._norms_or_none()
                 )
             else:
-                s, j = exact.prefix_search_faiss(index, db, queries[i], k, max_id, self.metric, self._max_norm)
+                s, j = exact.prefix_search_scan(db, queries[i], k, max_id, self.metric, self._max_norm, self._scratch)
             scores[i], ids[i] = s[0], j[0]
         return scores, ids
 
-    def search_causal(self, queries: np.ndarray, k: int, max_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """All queries at once, query ``i`` among ids ``[0, max_ids[i])``: exactly what :meth:`search` returns."""
+    def search_causal(
+        self, queries: np.ndarray, k: int, max_ids: np.ndarray, timings: dict[str, float] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """All queries at once, query ``i`` among ids ``[0, max_ids[i])``: exactly what :meth:`search` returns.
+
+        ``timings``, when given, receives the seconds of each stage (``exact.causal_search_blocks``)."""
         queries = np.ascontiguousarray(queries, dtype=np.float32)
         if len(self) == 0 or k <= 0:
             return self._empty(queries.shape[0], max(k, 0))
@@ -118,6 +131,7 @@ class FaissFlat(Index):
             self._max_norm,
             self.batch_block,
             self._norms_or_none(),
+            timings,
         )
 
     def _norms_or_none(self) -> np.ndarray | None:
