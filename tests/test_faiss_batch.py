@@ -7,6 +7,7 @@ import pytest
 from lcdzoo_faiss import exact
 from lcdzoo_faiss.flat import FaissFlat, FlatConfig
 
+from lcdzoo.errors import PluginOutputError
 from lcdzoo.threads import limit_threads
 
 
@@ -119,3 +120,32 @@ def test_batch_stage_timings_are_reported():
     timings: dict[str, float] = {}
     index.search_causal(x, 5, np.arange(len(x)), timings=timings)
     assert set(timings) == {"scores", "window", "rescore"} and all(t >= 0 for t in timings.values())
+
+
+def test_batch_with_k_above_the_prefix_keeps_every_visible_id():
+    x = hard_vectors(120, 16, seed=4)
+    index = FaissFlat(FlatConfig(metric="l2"))
+    index.add(x)
+    s, i = index.search_causal(x, 500, np.arange(len(x)))
+    for r in (1, 60, 119):
+        es, ei = index.search(x[r : r + 1], 500, r)
+        assert np.array_equal(i[r], ei[0]) and np.array_equal(s[r], es[0])
+        assert sorted(i[r][:r].tolist()) == list(range(r)) and np.all(i[r][r:] == -1)
+
+
+def test_batch_rejects_mismatched_max_ids():
+    index = FaissFlat(FlatConfig())
+    index.add(hard_vectors(10, 8, seed=1))
+    with pytest.raises(PluginOutputError, match="3 max_ids|shapes"):
+        index.search_causal(np.zeros((4, 8), np.float32), 2, np.array([1, 2, 3]))
+
+
+@pytest.mark.parametrize("metric", ["ip", "l2"])
+def test_scan_split_over_threads_returns_the_same(monkeypatch, metric):
+    x = hard_vectors(400, 40, seed=9)
+    one_s, one_i = run_stream(x, 7, 10, metric=metric)
+    monkeypatch.setattr(exact, "_SPLIT_SCAN", 64)  # every prefix is split
+    with limit_threads(2):
+        split_s, split_i = run_stream(x, 7, 10, metric=metric)
+    assert 2 in exact._SCAN_POOLS, "the split path ran"
+    assert np.array_equal(split_i, one_i) and np.array_equal(split_s.view(np.int32), one_s.view(np.int32))

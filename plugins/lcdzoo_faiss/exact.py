@@ -31,7 +31,8 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 
 import faiss
 import numpy as np
@@ -227,24 +228,42 @@ def prefix_search_blas(
     return select_one(q, database, s, k, max_id, metric, max_norm)
 
 
+_SPLIT_SCAN = 1 << 23  # floats of a prefix from which the scan is split over threads (32 MiB)
+_SCAN_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _scan_rows(scan: Callable, out: np.ndarray, query: np.ndarray, rows: np.ndarray) -> None:
+    sp = faiss.swig_ptr
+    scan(sp(out), sp(query), sp(rows), rows.shape[1], rows.shape[0])
+
+
 def prefix_search_scan(
     database: np.ndarray, query: np.ndarray, k: int, max_id: int, metric: str, max_norm: float, scratch: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact top-``k`` of one query among ``database[:max_id]`` with Faiss's SIMD distance kernel.
 
-    ``fvec_inner_products_ny`` / ``fvec_L2sqr_ny`` scan the contiguous prefix on the calling thread
-    (no thread pool to wake, so other processes on the cores cost it only their share), writing
-    into ``scratch`` (at least ``max_id`` floats). The prefix is the exclusion: later ids are never read.
-    Measured against ``IndexFlat.search`` with ``IDSelectorRange``: 0.46 s vs 0.98 s for the
-    4441 queries of a 4541-frame stream at d = 256 (its heap and selector cost per id).
+    ``fvec_inner_products_ny`` / ``fvec_L2sqr_ny`` scan the contiguous prefix, writing into
+    ``scratch`` (at least ``max_id`` floats); the prefix is the exclusion: later ids are never read.
+    A small prefix is scanned on the calling thread (no pool to wake, so other processes on the
+    cores cost it only their share); from ``_SPLIT_SCAN`` floats on, the prefix is cut into one
+    slice per thread of the budget (``faiss.omp_get_max_threads()``, set by ``eval.threads``), as
+    Faiss releases the GIL: 37 -> 20 ms at 10^6 x 128 on two cores, where one thread cannot use the
+    memory bandwidth. Measured against ``IndexFlat.search`` with ``IDSelectorRange``: 0.46 s vs
+    0.98 s for the 4441 queries of a 4541-frame stream at d = 256 (its heap and selector cost per id).
     """
     q = np.ascontiguousarray(query, dtype=np.float32).reshape(-1)
     s = scratch[:max_id]
-    sp = faiss.swig_ptr
-    if metric == "ip":
-        faiss.fvec_inner_products_ny(sp(s), sp(q), sp(database), database.shape[1], max_id)
+    scan = faiss.fvec_inner_products_ny if metric == "ip" else faiss.fvec_L2sqr_ny
+    threads = faiss.omp_get_max_threads()
+    if threads > 1 and max_id * database.shape[1] >= _SPLIT_SCAN:
+        if threads not in _SCAN_POOLS:
+            _SCAN_POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="lcdzoo-scan")
+        cuts = np.linspace(0, max_id, threads + 1).astype(int)
+        slices = [(s[a:b], q, database[a:b]) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+        list(_SCAN_POOLS[threads].map(lambda part: _scan_rows(scan, *part), slices))
     else:
-        faiss.fvec_L2sqr_ny(sp(s), sp(q), sp(database), database.shape[1], max_id)
+        _scan_rows(scan, s, q, database[:max_id])
+    if metric == "l2":
         np.negative(s, out=s)
     reference = scan_is_reference(database.shape[1], metric)
     return select_one(q, database, s, k, max_id, metric, max_norm, reference)
@@ -257,10 +276,12 @@ _LEAF = 256  # rows of the staircase's smallest tiles: the masked slack is about
 
 
 def _layout(m: int, k: int) -> tuple[int, int, int]:
-    """Padded width ``L1 * L2 * G2 >= m`` of a block's score rows, with ``G2 >= k`` residue groups."""
+    """Padded width ``L1 * L2 * G2 >= m`` of a block's score rows, with ``G2 >= k`` residue groups
+    (and narrow level-1 groups when ``G2`` is large, so that a large K does not pad the rows)."""
     g2 = max(_GROUPS, k)
-    l2 = max(1, -(-m // (_LEVEL1 * g2)))
-    return _LEVEL1, l2, g2
+    l1 = max(1, min(_LEVEL1, -(-m // g2)))
+    l2 = max(1, -(-m // (l1 * g2)))
+    return l1, l2, g2
 
 
 def _staircase(a: int, b: int, c0: int, bmax: np.ndarray, leaves: list[tuple[int, int, int]], tiles: list) -> None:
@@ -371,8 +392,8 @@ def causal_search_blocks(
     blocks = []
     start = 0
     while start < order.size:
-        width_cols = int(max_ids[order[min(order.size - 1, start + 15)]])
-        rows = max(16, min(_ROWS, block_elements // max(width_cols, 1)))
+        width_cols = int(np.prod(_layout(int(max_ids[order[min(order.size - 1, start + 15)]]), k)))
+        rows = max(16, min(_ROWS, block_elements // width_cols))
         blocks.append(order[start : start + rows])
         start += rows
     # one buffer for every block, touched once: growing it block by block paid page faults each time

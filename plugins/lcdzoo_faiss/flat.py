@@ -119,6 +119,12 @@ class FaissFlat(Index):
 
         ``timings``, when given, receives the seconds of each stage (``exact.causal_search_blocks``)."""
         queries = np.ascontiguousarray(queries, dtype=np.float32)
+        max_ids = np.asarray(max_ids)
+        if queries.ndim != 2 or max_ids.shape != (queries.shape[0],):
+            raise PluginOutputError(
+                f"faiss_flat.search_causal: expected (n, d) queries and n max_ids, got shapes "
+                f"{queries.shape} and {max_ids.shape}"
+            )
         if len(self) == 0 or k <= 0:
             return self._empty(queries.shape[0], max(k, 0))
         self._ensure(queries.shape[1])
@@ -126,7 +132,7 @@ class FaissFlat(Index):
             self.database(),
             queries,
             k,
-            np.asarray(max_ids),
+            max_ids,
             self.metric,
             self._max_norm,
             self.batch_block,
