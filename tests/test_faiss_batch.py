@@ -147,5 +147,30 @@ def test_scan_split_over_threads_returns_the_same(monkeypatch, metric):
     monkeypatch.setattr(exact, "_SPLIT_SCAN", 64)  # every prefix is split
     with limit_threads(2):
         split_s, split_i = run_stream(x, 7, 10, metric=metric)
-    assert 2 in exact._SCAN_POOLS, "the split path ran"
+    assert any(threads == 2 for _, threads in exact._SCAN_POOLS), "the split path ran"
     assert np.array_equal(split_i, one_i) and np.array_equal(split_s.view(np.int32), one_s.view(np.int32))
+
+
+def _split_scan_in_child(queue) -> None:
+    x = hard_vectors(200, 40, seed=9)
+    with limit_threads(2):
+        queue.put(run_stream(x, 3, 10)[1][-1].tolist())
+
+
+def test_split_scan_works_in_a_forked_child(monkeypatch):
+    """A thread pool does not survive fork: the child must make its own instead of hanging."""
+    import multiprocessing
+
+    monkeypatch.setattr(exact, "_SPLIT_SCAN", 64)
+    x = hard_vectors(200, 40, seed=9)
+    with limit_threads(2):
+        expected = run_stream(x, 3, 10)[1][-1].tolist()  # the parent's pool exists from here on
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_split_scan_in_child, args=(queue,))
+    child.start()
+    child.join(timeout=60)
+    if child.is_alive():
+        child.kill()
+    assert child.exitcode == 0, "the child hung or failed"
+    assert queue.get(timeout=5) == expected

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -229,7 +230,7 @@ def prefix_search_blas(
 
 
 _SPLIT_SCAN = 1 << 23  # floats of a prefix from which the scan is split over threads (32 MiB)
-_SCAN_POOLS: dict[int, ThreadPoolExecutor] = {}
+_SCAN_POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}  # (pid, threads): a forked child makes its own
 
 
 def _scan_rows(scan: Callable, out: np.ndarray, query: np.ndarray, rows: np.ndarray) -> None:
@@ -256,11 +257,12 @@ def prefix_search_scan(
     scan = faiss.fvec_inner_products_ny if metric == "ip" else faiss.fvec_L2sqr_ny
     threads = faiss.omp_get_max_threads()
     if threads > 1 and max_id * database.shape[1] >= _SPLIT_SCAN:
-        if threads not in _SCAN_POOLS:
-            _SCAN_POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="lcdzoo-scan")
+        key = (os.getpid(), threads)
+        if key not in _SCAN_POOLS:
+            _SCAN_POOLS[key] = ThreadPoolExecutor(threads, thread_name_prefix="lcdzoo-scan")
         cuts = np.linspace(0, max_id, threads + 1).astype(int)
         slices = [(s[a:b], q, database[a:b]) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
-        list(_SCAN_POOLS[threads].map(lambda part: _scan_rows(scan, *part), slices))
+        list(_SCAN_POOLS[key].map(lambda part: _scan_rows(scan, *part), slices))
     else:
         _scan_rows(scan, s, q, database[:max_id])
     if metric == "l2":
