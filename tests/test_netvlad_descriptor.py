@@ -48,15 +48,6 @@ def cache(tmp_path, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def shared_cache(tmp_path_factory):
-    """One cache for the tests that only need a fitted descriptor (each fit costs seconds)."""
-    path = tmp_path_factory.mktemp("netvlad_cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("LCDZOO_CACHE", str(path))
-        yield path
-
-
-@pytest.fixture(scope="module")
 def training() -> Frames:
     return Frames("day_left", range(0, 200, 17))  # 12 frames spread over the walk
 
@@ -115,7 +106,7 @@ def test_fit_encode_shape_norms_and_pca_clamp(cache, training, queries, caplog):
     assert (cache / "netvlad" / fitted["key"] / "fitted.npz").is_file()
 
 
-def test_deterministic_and_cached(shared_cache, training, queries, tmp_path, monkeypatch):
+def test_deterministic_and_cached(module_cache, training, queries, tmp_path, monkeypatch):
     first = _make()
     first.fit(training)
     a = first.encode(queries)
@@ -137,7 +128,7 @@ def test_deterministic_and_cached(shared_cache, training, queries, tmp_path, mon
     assert other.info()["fitted_on"]["key"] != first.info()["fitted_on"]["key"]
 
 
-def test_one_at_a_time_equals_batches(shared_cache, training, queries):
+def test_one_at_a_time_equals_batches(module_cache, training, queries):
     d = _make(batch_size=3)  # batch_size does not change the fit: the cached state is reused
     d.fit(training)
     batched = d.encode(queries + [queries[0][::2, ::2].copy()])  # a second input size in the batch
@@ -146,7 +137,7 @@ def test_one_at_a_time_equals_batches(shared_cache, training, queries):
     assert len(d.info()["input_sizes"]) == 1  # half-size frames resize to the same long side
 
 
-def test_onnxruntime_and_torch_runtimes_agree(shared_cache, training, queries):
+def test_onnxruntime_and_torch_runtimes_agree(module_cache, training, queries):
     ort, eager = _make(runtime="onnxruntime"), _make(runtime="torch")
     assert ort.info()["runtime"] == "onnxruntime" and eager.info()["runtime"] == "torch"
     assert eager.info()["channels_last"] and not ort.info()["channels_last"]
@@ -158,7 +149,7 @@ def test_onnxruntime_and_torch_runtimes_agree(shared_cache, training, queries):
     np.testing.assert_allclose(nchw.encode(queries), eager.encode(queries), atol=1e-4)
 
 
-def test_grey_images_and_bad_inputs(shared_cache, training, queries):
+def test_grey_images_and_bad_inputs(module_cache, training, queries):
     d = _make()
     d.fit(training)
     grey = cv2.cvtColor(queries[0], cv2.COLOR_RGB2GRAY)

@@ -11,15 +11,6 @@ from lcdzoo.groundtruth import from_poses
 from lcdzoo.registry import build_registry
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    """A private cache folder for this module (generated worlds never touch ~/.cache)."""
-    folder = tmp_path_factory.mktemp("world_cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("LCDZOO_CACHE", str(folder))
-        yield folder
-
-
 def _world(**values):
     values.setdefault("preset", "tiny")
     values.setdefault("progress", False)
@@ -27,12 +18,12 @@ def _world(**values):
 
 
 @pytest.fixture(scope="module")
-def tiny_none(cache):
+def tiny_none(module_cache):
     return _world(appearance="none")
 
 
 @pytest.fixture(scope="module")
-def tiny_strong(cache):
+def tiny_strong(module_cache):
     return _world(appearance="strong")
 
 
@@ -49,7 +40,7 @@ def _planned(seq):
     return same, opposite
 
 
-def test_registered_with_its_schema_and_yaml_preset(cache):
+def test_registered_with_its_schema_and_yaml_preset(module_cache):
     from lcdzoo_world.config import WorldConfig
 
     from lcdzoo.config import compose
@@ -72,7 +63,7 @@ def test_frames_shapes_timestamps_and_info(tiny_none):
         seq.load(len(seq))
 
 
-def test_same_config_same_bytes_and_cache_reused(cache, tmp_path):
+def test_same_config_same_bytes_and_cache_reused(module_cache, tmp_path):
     from lcdzoo_world.config import WorldConfig, resolve
     from lcdzoo_world.sequence import generate
 
@@ -121,7 +112,7 @@ def test_ground_truth_finds_the_planned_revisits(tiny_none):
     assert all(steps[a] == steps[b] for a, b in zip(step[q][on_street], step[j][on_street]))
 
 
-def test_appearance_changes_pixels_not_poses(tiny_none, tiny_strong, cache):
+def test_appearance_changes_pixels_not_poses(tiny_none, tiny_strong, module_cache):
     mild = _world(appearance="mild")
     assert np.array_equal(tiny_none.poses, tiny_strong.poses) and np.array_equal(tiny_none.poses, mild.poses)
     assert np.array_equal(tiny_none.timestamps, tiny_strong.timestamps)
@@ -159,7 +150,7 @@ def test_revisits_look_alike_without_appearance_change(tiny_none, tiny_strong):
     assert same_strong < same_none
 
 
-def test_training_split_is_another_town(tiny_none, cache):
+def test_training_split_is_another_town(tiny_none, module_cache):
     train = tiny_none.training_split()
     assert train is not None and train.training_split() is None
     assert train.res.seed != tiny_none.res.seed
@@ -169,7 +160,7 @@ def test_training_split_is_another_town(tiny_none, cache):
         _world(seed=5, training_seed=5).training_split()
 
 
-def test_grey_resolution_and_truncation(cache):
+def test_grey_resolution_and_truncation(module_cache):
     seq = _world(appearance="none", colour=False, width=96, height=32, n_frames=150)
     assert len(seq) == 150 and seq.load(3).shape == (32, 96)
 
@@ -179,7 +170,7 @@ def test_grey_resolution_and_truncation(cache):
     [({"preset": "huge"}, "preset"), ({"appearance": "night"}, "appearance"), ({"width": 4}, "width"),
      ({"hfov": 200.0}, "hfov"), ({"n_frames": -1}, "n_frames")],
 )
-def test_bad_config_names_the_field(cache, values, word):
+def test_bad_config_names_the_field(module_cache, values, word):
     with pytest.raises(ConfigError, match=word):
         _world(**values)
 
