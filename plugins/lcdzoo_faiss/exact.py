@@ -149,21 +149,7 @@ def select_one(
             query_norm = math.sqrt(float(np.dot(query, query))) * (1.0 + 1e-5)
             tau -= window(d, query_norm, max_norm, metric)
         cand = np.flatnonzero(scores >= np.float32(tau))
-    if reference:
-        ref = scores[cand]
-    else:
-        ref = np.empty(cand.size, dtype=np.float32)
-        sp = faiss.swig_ptr
-        threads = faiss.omp_get_max_threads()
-        faiss.omp_set_num_threads(1)  # an OpenMP team for one row would spin against BLAS's workers
-        try:
-            if metric == "ip":
-                faiss.fvec_inner_products_by_idx(sp(ref), sp(query), sp(database), sp(cand), d, 1, cand.size)
-            else:
-                faiss.fvec_L2sqr_by_idx(sp(ref), sp(query), sp(database), sp(cand), d, 1, cand.size)
-                np.negative(ref, out=ref)
-        finally:
-            faiss.omp_set_num_threads(threads)
+    ref = scores[cand] if reference else pair_scores(query[None, :], database, cand[None, :], metric)[0]
     order = np.lexsort((cand, -ref))[:k]
     if order.size == k:
         return ref[order][None, :], cand[order][None, :]

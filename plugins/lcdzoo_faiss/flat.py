@@ -1,13 +1,13 @@
 """``faiss_flat``: exact nearest-neighbour search, the past only, in the stream and in batch mode.
 
 The vectors live in a Faiss ``IndexFlat``. A stream search scans only the prefix ``[0, max_id)``
-(``kernel=faiss``, the default: Faiss's SIMD distance kernel over the contiguous prefix on the
-calling thread; ``kernel=blas``: a matrix-vector product over the prefix view on BLAS's threads),
-so later ids are never read and the ``k`` result slots are never spent on recent frames. :meth:`FaissFlat.search_causal`
-evaluates all queries at once with blocked matrix products and a causal mask. All three paths
-return identical ids and bit-identical scores (``lcdzoo_faiss.exact`` says why). Scores are
-higher-is-better: the inner product (cosine on L2-normalised vectors) or, for ``metric=l2``, the
-negative squared L2 distance. Padding is id -1 with score -inf.
+(``kernel=faiss``, the default: Faiss's SIMD distance kernel over the contiguous prefix;
+``kernel=blas``: a matrix-vector product over the prefix view on BLAS's threads), so later ids are
+never read and the ``k`` result slots are never spent on recent frames.
+:meth:`FaissFlat.search_causal` evaluates all queries at once with blocked matrix products and a
+causal mask. All three paths return identical ids and bit-identical scores (``lcdzoo_faiss.exact``
+says why). Scores are higher-is-better: the inner product (cosine on L2-normalised vectors) or, for
+``metric=l2``, the negative squared L2 distance. Padding is id -1 with score -inf.
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ class FaissFlat(Index):
         self.kernel = config.kernel
         self.batch_block = int(config.batch_block)
         self._index: faiss.Index | None = None
-        self._view: np.ndarray | None = None
         self._max_norm = 0.0
         self._norms2 = np.zeros(0, dtype=np.float32)  # squared norms (l2), capacity grows by doubling
         self._scratch = np.zeros(0, dtype=np.float32)  # one query's prefix scores, capacity grows by doubling
@@ -61,17 +60,14 @@ class FaissFlat(Index):
         """A zero-copy ``(n, d)`` view of the stored vectors (valid until the next :meth:`add`)."""
         if self._index is None or self._index.ntotal == 0:
             return np.zeros((0, 0 if self._index is None else self._index.d), dtype=np.float32)
-        if self._view is None:  # made once per add: the stream asks for it every frame
-            n, d = int(self._index.ntotal), int(self._index.d)
-            self._view = faiss.rev_swig_ptr(self._index.get_xb(), n * d).reshape(n, d)
-        return self._view
+        n, d = int(self._index.ntotal), int(self._index.d)
+        return faiss.rev_swig_ptr(self._index.get_xb(), n * d).reshape(n, d)
 
     def add(self, vectors: np.ndarray) -> None:
         vectors = np.ascontiguousarray(vectors, dtype=np.float32)
         if vectors.ndim != 2:
             raise PluginOutputError(f"faiss_flat: expected (n, d) vectors, got shape {vectors.shape}")
         self._ensure(vectors.shape[1]).add(vectors)
-        self._view = None  # the add may have moved the storage
         if len(vectors):
             norms = np.linalg.norm(vectors.astype(np.float64), axis=1)
             self._max_norm = max(self._max_norm, float(norms.max()))
