@@ -81,7 +81,7 @@ class PartSpec:
 
     def make_config(self, values: Any = None) -> PartConfig:
         """Validate ``values`` (a mapping or DictConfig) against the part's config dataclass."""
-        from omegaconf import OmegaConf
+        from omegaconf import DictConfig, OmegaConf
         from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
         if values is not None and hasattr(values, "keys"):
@@ -92,6 +92,8 @@ class PartSpec:
                 if str(key) not in fields:  # merge would drop it silently (``+descriptor.sise=3``)
                     raise unknown_field_error(f"{self.kind} '{self.name}'", str(key), fields)
         try:
+            if isinstance(values, DictConfig):  # resolve in the whole run config (``${dataset.label}``), not detached
+                values = OmegaConf.to_container(values, resolve=True)
             node = OmegaConf.structured(self.config)
             if values is not None:
                 node = OmegaConf.merge(node, values)

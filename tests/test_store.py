@@ -116,5 +116,7 @@ def test_the_leaderboard_sweep_composes_every_method_on_every_dataset():
         for method in methods:
             cfg = compose([f"+method={method}", f"dataset={dataset}"], registry=registry)
             registry.check_compatible(cfg.descriptor.name, cfg.index.name)
+            for kind in ("descriptor", "index"):  # as the run builds them (interpolations resolved in context)
+                registry.get(kind, cfg[kind].name).make_config(cfg[kind])
             if cfg.descriptor.name == "netvlad":
                 assert cfg.descriptor.long_side == (128 if dataset == "nordland" else 640)
