@@ -1,4 +1,3 @@
-- "descriptor=dbow"
-- "index=inverted_file"
 - "dataset=gardens_point"
-- "eval.progress=false"
+- "+method=dbow"
+- "+experiment=leaderboard"

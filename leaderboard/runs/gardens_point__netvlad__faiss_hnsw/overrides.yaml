@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_hnsw"
 - "dataset=gardens_point"
-- "eval.progress=false"
-- "descriptor.long_side=640"
+- "+method=netvlad_hnsw"
+- "+experiment=leaderboard"

@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_ivf"
 - "dataset=gardens_point"
-- "eval.progress=false"
-- "descriptor.long_side=640"
+- "+method=netvlad_ivf"
+- "+experiment=leaderboard"

@@ -1,4 +1,3 @@
-- "descriptor=thumbnail"
-- "index=faiss_flat"
 - "dataset=gardens_point"
-- "eval.progress=false"
+- "+method=thumbnail_flat"
+- "+experiment=leaderboard"

@@ -1,4 +1,3 @@
-- "descriptor=dbow"
-- "index=inverted_file"
 - "dataset=nordland"
-- "eval.progress=false"
+- "+method=dbow"
+- "+experiment=leaderboard"

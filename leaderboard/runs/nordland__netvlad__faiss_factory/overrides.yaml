@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_factory"
 - "dataset=nordland"
-- "eval.progress=false"
-- "descriptor.long_side=128"
+- "+method=netvlad_factory"
+- "+experiment=leaderboard"

@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_ivf"
 - "dataset=nordland"
-- "eval.progress=false"
-- "descriptor.long_side=128"
+- "+method=netvlad_ivf"
+- "+experiment=leaderboard"

@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_ivfpq"
 - "dataset=nordland"
-- "eval.progress=false"
-- "descriptor.long_side=128"
+- "+method=netvlad_ivfpq"
+- "+experiment=leaderboard"

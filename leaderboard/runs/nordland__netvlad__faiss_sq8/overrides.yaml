@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_sq8"
 - "dataset=nordland"
-- "eval.progress=false"
-- "descriptor.long_side=128"
+- "+method=netvlad_sq8"
+- "+experiment=leaderboard"

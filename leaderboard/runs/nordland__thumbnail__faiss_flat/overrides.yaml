@@ -1,4 +1,3 @@
-- "descriptor=thumbnail"
-- "index=faiss_flat"
 - "dataset=nordland"
-- "eval.progress=false"
+- "+method=thumbnail_flat"
+- "+experiment=leaderboard"

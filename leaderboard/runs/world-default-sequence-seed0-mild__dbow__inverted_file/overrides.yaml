@@ -1,5 +1,3 @@
-- "descriptor=dbow"
-- "index=inverted_file"
 - "dataset=world"
-- "eval.progress=false"
-- "dataset.progress=false"
+- "+method=dbow"
+- "+experiment=leaderboard"

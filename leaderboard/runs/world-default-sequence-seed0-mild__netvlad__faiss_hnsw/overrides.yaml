@@ -1,6 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_hnsw"
 - "dataset=world"
-- "eval.progress=false"
-- "descriptor.long_side=640"
-- "dataset.progress=false"
+- "+method=netvlad_hnsw"
+- "+experiment=leaderboard"

@@ -1,6 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_ivf"
 - "dataset=world"
-- "eval.progress=false"
-- "descriptor.long_side=640"
-- "dataset.progress=false"
+- "+method=netvlad_ivf"
+- "+experiment=leaderboard"

@@ -1,6 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_sq8"
 - "dataset=world"
-- "eval.progress=false"
-- "descriptor.long_side=640"
-- "dataset.progress=false"
+- "+method=netvlad_sq8"
+- "+experiment=leaderboard"

@@ -1,5 +1,3 @@
-- "descriptor=thumbnail"
-- "index=faiss_flat"
 - "dataset=world"
-- "eval.progress=false"
-- "dataset.progress=false"
+- "+method=thumbnail_flat"
+- "+experiment=leaderboard"
