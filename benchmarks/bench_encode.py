@@ -324,7 +324,7 @@ def main() -> None:
         sys.path.insert(0, str(REPO / "benchmarks"))
         import bench_encode_models
 
-        bench_encode_models.run(rounds=8 if args.quick else 20)
+        bench_encode_models.run(rounds=8 if args.quick else 20, compile_vits=not args.no_compile)
     print(f"\nbench_encode: {time.perf_counter() - started:.0f} s, load average {os.getloadavg()[0]:.1f} at the end")
 
 

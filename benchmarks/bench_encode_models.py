@@ -7,9 +7,12 @@ other processes hits all of them alike; after ``warmup`` rounds, p50/p95 over ``
 ViTs use seeded random weights (``descriptor.weights=random``): speed does not depend on the values.
 Targets (issue 13, bf16): ViT-S/14 at 224 <= 25 ms p50, ViT-B/14 at 224 <= 100 ms p50.
 
+bf16 ViTs hold bf16 weights; the ``compiled`` rows are ``descriptor.compile=true`` (torch.compile,
+inductor with frozen weights; each build's time is printed; ``--no-compile`` skips them).
+
 Run alone: ``.venv/bin/python benchmarks/bench_encode_models.py [--rounds 20] [--extras]``, or as
 section 4 of ``benchmarks/bench_encode.py``. ``--extras`` adds ViT-S/14 224 bf16 without channels-last
-input and with ``torch.compile`` (its build time printed).
+input and with float32 weights under ``torch.autocast`` (the path before bf16 weights).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ def frames(count: int) -> list[np.ndarray]:
     return out
 
 
-def variants(extras: bool) -> dict[str, object]:
+def variants(extras: bool, compile_vits: bool = True) -> dict[str, object]:
     from lcdzoo_vit.config import DinoV2Config, GeMConfig
     from lcdzoo_vit.dinov2 import DinoV2Descriptor
     from lcdzoo_vit.gem import GeMDescriptor
@@ -56,26 +59,32 @@ def variants(extras: bool) -> dict[str, object]:
                 out[f"dinov2 {label} {size} {prec}"] = DinoV2Descriptor(DinoV2Config(
                     name="dinov2", model=model, weights="random", size=[size, size], precision=prec,
                     device="cpu", threads=2))
+    if compile_vits:  # descriptor.compile=true: inductor with frozen weights, built on the first call
+        for label, model in VITS:
+            for size in SIZES:
+                d = DinoV2Descriptor(DinoV2Config(name="dinov2", model=model, weights="random", size=[size, size],
+                                                  precision="bf16", device="cpu", threads=2, compile=True))
+                started = time.perf_counter()
+                d.encode(frames(1))
+                print(f"  torch.compile build of {label} {size} bf16 (first call): {time.perf_counter() - started:.1f} s")
+                out[f"dinov2 {label} {size} bf16 compiled"] = d
     if extras:
-        import torch
-
         base = dict(name="dinov2", weights="random", size=[224, 224], precision="bf16", device="cpu", threads=2)
         out["dinov2 ViT-S/14 224 bf16 NCHW"] = DinoV2Descriptor(DinoV2Config(**base, channels_last=False))
-        compiled = DinoV2Descriptor(DinoV2Config(**base))
-        compiled.network = torch.compile(compiled.network)
-        started = time.perf_counter()
-        compiled.encode(frames(1))
-        print(f"  torch.compile of ViT-S/14 (first call, 224 bf16): {time.perf_counter() - started:.1f} s")
-        out["dinov2 ViT-S/14 224 bf16 compiled"] = compiled
+
+        class AutocastDinoV2(DinoV2Descriptor):
+            bf16_weights = False  # the old path: float32 weights cast by torch.autocast on every call
+
+        out["dinov2 ViT-S/14 224 bf16 autocast"] = AutocastDinoV2(DinoV2Config(**base))
     return out
 
 
-def run(rounds: int = 20, warmup: int = 3, extras: bool = False) -> dict[str, tuple[float, float]]:
+def run(rounds: int = 20, warmup: int = 3, extras: bool = False, compile_vits: bool = True) -> dict[str, tuple[float, float]]:
     import torch
 
     torch.set_num_threads(2)
     images = frames(max(rounds, 4))
-    ds = variants(extras)
+    ds = variants(extras, compile_vits)
     times: dict[str, list[float]] = {k: [] for k in ds}
     for r in range(warmup + rounds):
         for name, d in ds.items():
@@ -93,8 +102,12 @@ def run(rounds: int = 20, warmup: int = 3, extras: bool = False) -> dict[str, tu
             ratio = f"x{out[name.replace(' bf16', ' fp32')][0] / p50:.2f}"
         print(f"   {name:<34} {p50:8.1f} {p95:8.1f}   {ratio}")
     for label, target in (("ViT-S/14", 25.0), ("ViT-B/14", 100.0)):
-        p50 = out[f"dinov2 {label} 224 bf16"][0]
-        print(f"   target {label} 224 bf16 <= {target:.0f} ms p50: {p50:.1f} ms, {'met' if p50 <= target else 'NOT met'}")
+        for how in ("", " compiled"):
+            if f"dinov2 {label} 224 bf16{how}" not in out:
+                continue
+            p50 = out[f"dinov2 {label} 224 bf16{how}"][0]
+            print(f"   target {label} 224 bf16{how} <= {target:.0f} ms p50: {p50:.1f} ms, "
+                  f"{'met' if p50 <= target else 'NOT met'}")
     return out
 
 
@@ -102,10 +115,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--extras", action="store_true", help="also NCHW input and torch.compile for ViT-S/14")
+    parser.add_argument("--extras", action="store_true", help="also ViT-S/14 with NCHW input and with autocast")
+    parser.add_argument("--no-compile", action="store_true", help="skip the descriptor.compile=true ViT variants")
     args = parser.parse_args()
     started = time.perf_counter()
-    run(args.rounds, args.warmup, args.extras)
+    run(args.rounds, args.warmup, args.extras, not args.no_compile)
     print(f"\nbench_encode_models: {time.perf_counter() - started:.0f} s, load average {os.getloadavg()[0]:.1f} at the end")
 
 

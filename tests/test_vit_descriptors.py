@@ -169,6 +169,29 @@ def test_bf16_descriptors_stay_close_to_fp32_on_real_frames():
         assert np.all(cos > 0.98), cos
 
 
+def test_bf16_dinov2_holds_bf16_weights_and_fp32_keeps_float32():
+    bf16 = _dino(weights="random", precision="bf16")
+    assert bf16.info()["weights_dtype"] == "bfloat16"
+    assert {p.dtype for p in bf16.network.parameters()} == {torch.bfloat16}
+    assert _dino(weights="random", precision="fp32").info()["weights_dtype"] == "float32"
+    assert _gem(precision="bf16").info()["weights_dtype"] == "float32"  # conv nets: autocast (BN folding stays fp32)
+    v = bf16.encode(Images(2).frames)
+    assert v.dtype == np.float32 and np.allclose(np.linalg.norm(v, axis=1), 1, atol=1e-5)
+
+
+def test_compiled_dinov2_matches_eager_and_refuses_a_hooked_facet():
+    """descriptor.compile=true (inductor, frozen weights) gives the eager vectors up to float rounding."""
+    images = Images(2).frames
+    eager = _dino(weights="random", precision="fp32", model="vit_small_patch14_dinov2", long_side=28)
+    compiled = _dino(weights="random", precision="fp32", model="vit_small_patch14_dinov2", long_side=28,
+                     compile=True)
+    a, b = eager.encode(images), compiled.encode(images)
+    assert compiled.info()["compile"] is True
+    assert np.all((a * b).sum(1) > 0.9999), (a * b).sum(1)
+    with pytest.raises(ConfigError, match="compile=true works with facet=token"):
+        _dino(weights="random", pooling="gem", facet="key", compile=True)
+
+
 # -- dinov2 --------------------------------------------------------------------------------------
 def test_dinov2_refuses_without_weights_unless_random_is_explicit():
     with pytest.raises(CheckpointError, match=r"needs descriptor.checkpoint=.*descriptor.weights=random"):

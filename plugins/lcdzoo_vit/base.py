@@ -1,8 +1,16 @@
 """What ``gem`` and ``dinov2`` share: resize and batching, threads, precision, whitening and its cache.
 
-A subclass builds ``self.network`` and implements :meth:`PooledDescriptor._raw` (a batch of
-normalised images to one float32 row per image, before whitening) and, when it needs a vocabulary,
-:meth:`PooledDescriptor._local` (the local features k-means clusters). Fitting (the vocabulary, then
+A subclass builds ``self.network``, implements :meth:`PooledDescriptor._forward` (the one network
+call: a batch of normalised images to the tensor its pooling reads) and
+:meth:`PooledDescriptor._raw` (one float32 row per image, before whitening, computed through
+:meth:`PooledDescriptor._net`) and, when it needs a vocabulary, :meth:`PooledDescriptor._local` (the
+local features k-means clusters).
+
+Speed on the CPU (measured in ``benchmarks/bench_encode_models.py``): with ``precision=bf16`` a
+subclass that sets ``bf16_weights`` holds its weights in bf16 (cast once, not by autocast on every
+call: ViT-S/14 at 224 px 35 -> 26 ms here), and ``compile=true`` runs :meth:`_forward` through
+``torch.compile`` (inductor with frozen, oneDNN-prepacked weights: 26 -> 19 ms) after a one-off build
+of 10-30 s per input size. Fitting (the vocabulary, then
 the PCA-whitening on the raw vectors of the same training frames) reuses NetVLAD's fitting helpers
 and is cached under ``cache_dir(<name>, key)``, ``key`` hashing the configuration, the weights and
 the identity of the training frames (:mod:`lcdzoo_netvlad.fitting`).
@@ -34,7 +42,7 @@ from lcdzoo_vit.config import PooledConfig
 log = logging.getLogger("lcdzoo.vit")
 
 #: bumped when the fitting procedure changes, so that old cache entries are not reused
-FIT_VERSION = 1
+FIT_VERSION = 2  # 2: bf16 descriptors hold bf16 weights (raw vectors differ slightly from autocast's)
 WEIGHTS_CHOICES = ("", "random")
 
 
@@ -66,6 +74,8 @@ class PooledDescriptor(Descriptor):
     produces = DENSE
     #: cache folder name (``cache_dir(cache_name, key)``) and log prefix
     cache_name: ClassVar[str] = "pooled"
+    #: hold the network's weights in bf16 when ``precision=bf16`` (else autocast casts them per call)
+    bf16_weights: ClassVar[bool] = False
 
     network: torch.nn.Module
     normalisation: Normalisation
@@ -83,20 +93,49 @@ class PooledDescriptor(Descriptor):
         self.fitted_on: dict[str, Any] | None = None
         self.input_sizes: set[tuple[int, int]] = set()
         self.raw_dim: int | None = None
+        self.net_dtype = torch.float32
+        self._compiled: Any = None
 
     def _finish_network(self) -> None:
-        """Eval mode, no gradients, on the device, channels-last when asked."""
+        """Eval mode, no gradients, on the device, channels-last when asked, bf16 weights if so set."""
         self.network.eval().requires_grad_(False).to(self.device)
         if self.config.channels_last:
             self.network.to(memory_format=torch.channels_last)
+        if self.precision == "bf16" and self.bf16_weights:
+            self.net_dtype = torch.bfloat16
+            self.network.to(torch.bfloat16)
+        if self.config.compile:
+            self._compiled = torch.compile(self._forward, dynamic=False)
+
+    def _net(self, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`_forward`, compiled when ``descriptor.compile=true`` (frozen weights; see the module doc)."""
+        if self._compiled is None:
+            return self._forward(x)
+        import torch._inductor.config as inductor_config
+
+        try:
+            with inductor_config.patch(freezing=True):
+                return self._compiled(x)
+        except Exception as exc:  # inductor needs a C++ compiler; say so instead of a deep traceback
+            if type(exc).__module__.startswith("torch._"):
+                raise ConfigError(
+                    f"{self.cache_name}: descriptor.compile=true failed in torch.compile ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0] if str(exc) else ''}); it needs a working C++ compiler for "
+                    "torch's inductor. Set descriptor.compile=false"
+                ) from exc
+            raise
 
     # -- what a subclass provides --------------------------------------------------------------
     @property
     def needs_vocabulary(self) -> bool:
         return False
 
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The network call: ``(B, 3, H, W)`` normalised images -> what :meth:`_raw` pools."""
+        raise NotImplementedError
+
     def _raw(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, 3, H, W)`` normalised images -> ``(B, D)`` float32 (before whitening)."""
+        """``(B, 3, H, W)`` normalised images -> ``(B, D)`` float32 (before whitening), via :meth:`_net`."""
         raise NotImplementedError
 
     def _local(self, x: torch.Tensor) -> torch.Tensor:
@@ -149,6 +188,8 @@ class PooledDescriptor(Descriptor):
             "device_name": torch.cuda.get_device_name(self.device) if self.device.type == "cuda" else "cpu",
             "threads": c.threads or torch.get_num_threads(),
             "channels_last": bool(c.channels_last),
+            "weights_dtype": str(self.net_dtype).removeprefix("torch."),
+            "compile": bool(c.compile),
             "resize": {"long_side": c.long_side, "size": list(c.size), "stride": self.stride},
             "input_sizes": [list(s) for s in sorted(self.input_sizes)],
             "whiten": bool(c.whiten),
@@ -206,13 +247,17 @@ class PooledDescriptor(Descriptor):
             self.input_sizes.add(size)
             for start in range(0, len(members), bs):
                 idx = members[start : start + bs]
-                x = to_batch([prepared[i] for i in idx], self.normalisation).to(self.device)
+                x = to_batch([prepared[i] for i in idx], self.normalisation).to(self.device, self.net_dtype)
                 if self.config.channels_last:
                     x = x.contiguous(memory_format=torch.channels_last)
                 yield idx, x
 
+    def _autocast(self) -> Any:
+        """Autocast to bf16 unless the weights already are bf16 (then every op runs in bf16 as it is)."""
+        return autocast("fp32" if self.net_dtype == torch.bfloat16 else self.precision, self.device)
+
     def _raw_checked(self, x: torch.Tensor) -> torch.Tensor:
-        with autocast(self.precision, self.device):
+        with self._autocast():
             raw = self._raw(x)
         raw = raw.float()
         self.raw_dim = int(raw.shape[1])
@@ -261,7 +306,7 @@ class PooledDescriptor(Descriptor):
         out: list[np.ndarray | None] = [None] * len(images)
         with self._threads(), torch.inference_mode():
             for idx, x in self._batches(images):
-                with autocast(self.precision, self.device):
+                with self._autocast():
                     feats = self._local(x)
                 feats = F.normalize(feats.float(), p=2, dim=2).cpu().numpy()
                 for j, m in zip(idx, feats, strict=True):

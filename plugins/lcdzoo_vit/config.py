@@ -21,7 +21,12 @@ class PooledConfig(PartConfig):
     ``long_side=0`` keeps the native size (rounded).
 
     ``precision``: ``auto`` (bf16 where the CPU has AMX/AVX-512-BF16 or the GPU supports it, else
-    fp32), ``fp32`` or ``bf16``; the network runs under ``torch.autocast``, vectors are float32.
+    fp32), ``fp32`` or ``bf16``; the network runs under ``torch.autocast`` (``dinov2``: its weights
+    are held in bf16 instead, cast once), vectors are float32.
+
+    ``compile``: run the network through ``torch.compile`` (inductor, weights frozen and prepacked for
+    oneDNN); the first batch of each input size builds it (10-30 s; needs a C++ compiler), later
+    batches are faster (ViT-S/14 at 224 px, bf16: 26 -> 19 ms on a 2-core AMX CPU).
 
     ``whiten``: PCA-whitening fitted on the dataset's training split (to ``pca_dim`` dimensions; 0: as
     many as the training split allows), cached on disk like NetVLAD's fitted state.
@@ -39,6 +44,7 @@ class PooledConfig(PartConfig):
     precision: str = "auto"  # "auto", "fp32", "bf16"
     threads: int = 0  # torch intra-op threads on the CPU (0: keep the current setting)
     channels_last: bool = True  # NHWC input (faster CPU convolutions)
+    compile: bool = False  # torch.compile (inductor, frozen weights); a one-off build per input size
     seed: int = 0  # random weights, k-means initialisation, feature sampling
     fit_images: int = 1000  # at most this many training images (evenly spaced) for k-means and PCA
 

@@ -38,6 +38,7 @@ class DinoV2Descriptor(PooledDescriptor):
     """DINOv2 global descriptor (see the module docstring)."""
 
     cache_name = "dinov2"
+    bf16_weights = True
 
     def __init__(self, config: DinoV2Config):
         check_common(config, "dinov2")
@@ -47,6 +48,9 @@ class DinoV2Descriptor(PooledDescriptor):
             raise ConfigError(f"descriptor.facet='{config.facet}' is unknown; choose one of {', '.join(FACETS)}")
         if config.pooling == "cls" and config.facet != "token":
             raise ConfigError("descriptor.facet applies to pooling=gem or vlad; pooling=cls uses the final CLS token")
+        if config.compile and config.facet != "token":
+            raise ConfigError(f"descriptor.compile=true works with facet=token (facet={config.facet} is read by a "
+                              "forward hook that a compiled graph does not run); set descriptor.compile=false")
         for name in ("clusters", "features_per_image", "kmeans_iters"):
             if int(getattr(config, name)) <= 0:
                 raise ConfigError(f"descriptor.{name} must be > 0, got {getattr(config, name)}")
@@ -90,12 +94,18 @@ class DinoV2Descriptor(PooledDescriptor):
     def _capture_qkv(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
         self._captured = output
 
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        """All tokens after the final norm (``pooling=cls``), else the patch tokens of block ``layer``."""
+        if self.config.pooling == "cls":
+            return self.network.forward_features(x)
+        return self.network.forward_intermediates(
+            x, indices=[self.layer], stop_early=True, intermediates_only=True, output_fmt="NLC"
+        )[0]
+
     def _local(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, P, C)`` patch features (prefix tokens removed) of the configured layer and facet."""
         self._captured = None
-        tokens = self.network.forward_intermediates(
-            x, indices=[self.layer], stop_early=True, intermediates_only=True, output_fmt="NLC"
-        )[0]
+        tokens = self._net(x)
         if self.config.facet == "token":
             return tokens
         qkv = self._captured
@@ -108,7 +118,7 @@ class DinoV2Descriptor(PooledDescriptor):
     def _raw(self, x: torch.Tensor) -> torch.Tensor:
         c = self.config
         if c.pooling == "cls":
-            return self.network.forward_features(x)[:, 0]
+            return self._net(x)[:, 0]
         local = self._local(x)
         if c.pooling == "gem":
             return pooling.pool(local, "gem", c.p)

@@ -86,8 +86,11 @@ class GeMDescriptor(PooledDescriptor):
         self.normalisation = LITE_NORMALISATION
         self._finish_network()
 
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.network(x)
+
     def _raw(self, x: torch.Tensor) -> torch.Tensor:
-        fmap = self.network(x)  # (B, C, h, w)
+        fmap = self._net(x)  # (B, C, h, w)
         return pooling.pool(fmap.flatten(2).transpose(1, 2), self.config.pooling, self.config.p)
 
     def _fit_config(self) -> dict[str, Any]:
