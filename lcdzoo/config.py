@@ -73,6 +73,15 @@ def register_resolvers() -> None:
     OmegaConf.register_new_resolver("lcdzoo_or", lambda a, b: a if a else b, replace=True)
     OmegaConf.register_new_resolver("lcdzoo_by_dataset", by_dataset, replace=True)
     OmegaConf.register_new_resolver("lcdzoo_threads_per_job", threads_per_job, replace=True)
+    OmegaConf.register_new_resolver("lcdzoo_filter_suffix", filter_suffix, replace=True)
+
+
+def filter_suffix(cfg_filter: Any) -> str:
+    """``${lcdzoo_filter_suffix:${filter}}``: ``""`` without filters, else ``_sequence+geometric`` (folder names)."""
+    from lcdzoo.filterchain import filter_nodes
+
+    labels = [label for label, _ in filter_nodes(cfg_filter)]
+    return "_" + "+".join(labels) if labels else ""
 
 
 def by_dataset(name: str, default: Any, *choices: str) -> Any:

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The runs behind the committed leaderboard, then `publish`: one Hydra sweep (conf/experiment/leaderboard.yaml).
+# The runs behind the committed leaderboard, then `publish`: two Hydra sweeps (conf/experiment/leaderboard.yaml:
+# every method on world, Nordland, Gardens Point; conf/experiment/appearance.yaml: day/night, day/day, seasons).
 # From the repository root:
 #   bash leaderboard/make_runs.sh                        # every built-in method on world, Nordland, Gardens Point
 #   bash leaderboard/make_runs.sh dataset=gardens_point  # any override narrows or changes the sweep
@@ -10,4 +11,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 "$PY" -m lcdzoo -m +experiment=leaderboard "$@"
-"$PY" -m lcdzoo.leaderboard publish outputs/leaderboard
+"$PY" -m lcdzoo -m +experiment=appearance "$@"
+"$PY" -m lcdzoo.leaderboard publish outputs/leaderboard outputs/appearance

@@ -101,22 +101,36 @@ def test_size_report_and_prune(registry, tmp_path, capsys):
     assert store.main(["prune", "--all"]) == 0 and store.entries() == []
 
 
-def test_the_leaderboard_sweep_composes_every_method_on_every_dataset():
-    """conf/experiment/leaderboard.yaml's methods compose (netvlad's Nordland input size included) and pass the checks."""
+@pytest.mark.parametrize("experiment", ["leaderboard", "appearance"])
+def test_the_leaderboard_sweeps_compose_every_method_on_every_dataset(experiment):
+    """conf/experiment/<experiment>.yaml's methods compose (Nordland's input size included) and pass the checks."""
     from omegaconf import OmegaConf
 
     from lcdzoo.config import CONF_DIR, check_overrides
 
     registry = build_registry()
-    sweep = OmegaConf.load(CONF_DIR / "experiment" / "leaderboard.yaml").hydra.sweeper.params
-    check_overrides(["+experiment=leaderboard", f"dataset={sweep.dataset}", f"+method={sweep['+method']}"], registry)
+    sweep = OmegaConf.load(CONF_DIR / "experiment" / f"{experiment}.yaml").hydra.sweeper.params
+    check_overrides([f"+experiment={experiment}", f"dataset={sweep.dataset}", f"+method={sweep['+method']}"], registry)
     methods = str(sweep["+method"]).split(",")
-    assert len(methods) == 8
+    assert set(methods) <= {p.stem for p in (CONF_DIR / "method").glob("*.yaml")}
     for dataset in str(sweep.dataset).split(","):
         for method in methods:
             cfg = compose([f"+method={method}", f"dataset={dataset}"], registry=registry)
             registry.check_compatible(cfg.descriptor.name, cfg.index.name)
             for kind in ("descriptor", "index"):  # as the run builds them (interpolations resolved in context)
                 registry.get(kind, cfg[kind].name).make_config(cfg[kind])
-            if cfg.descriptor.name == "netvlad":
+            if cfg.descriptor.name in ("netvlad", "gem"):
                 assert cfg.descriptor.long_side == (128 if dataset == "nordland" else 640)
+
+
+def test_sweep_folders_name_the_filters():
+    """Two pipelines over one descriptor and index get two folders (``netvlad_faiss_flat_sequence+geometric``)."""
+    from omegaconf import OmegaConf
+
+    from lcdzoo.config import filter_suffix
+
+    assert filter_suffix(OmegaConf.create({})) == ""
+    assert filter_suffix(None) == ""
+    cfg = compose(["filter=[sequence,geometric]"])
+    assert filter_suffix(cfg.filter) == "_sequence+geometric"
+    assert filter_suffix(compose(["filter=seqslam"]).filter) == "_seqslam"

@@ -13,10 +13,10 @@ hydra:
   sweeper:
     params:
       dataset: world,nordland,gardens_point
-      +method: thumbnail_flat,dbow,netvlad_flat,netvlad_ivf,netvlad_hnsw,netvlad_ivfpq,netvlad_sq8,netvlad_factory
+      +method: thumbnail_flat,dbow,netvlad_flat,netvlad_ivf,netvlad_hnsw,netvlad_ivfpq,netvlad_sq8,netvlad_factory,gem_flat
   sweep:
     dir: outputs/leaderboard
-    subdir: ${lcdzoo_or:${dataset.label},${dataset.name}}/${descriptor.name}_${index.name}
+    subdir: ${lcdzoo_or:${dataset.label},${dataset.name}}/${descriptor.name}_${index.name}${lcdzoo_filter_suffix:${filter}}
   launcher:
     n_jobs: 2
 
