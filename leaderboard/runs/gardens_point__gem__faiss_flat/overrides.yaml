@@ -1,0 +1,3 @@
+- "dataset=gardens_point"
+- "+method=gem_flat"
+- "+experiment=leaderboard"

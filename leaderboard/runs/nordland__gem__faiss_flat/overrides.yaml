@@ -1,0 +1,3 @@
+- "dataset=nordland"
+- "+method=gem_flat"
+- "+experiment=leaderboard"

@@ -1,0 +1,3 @@
+- "dataset=world"
+- "+method=gem_flat"
+- "+experiment=leaderboard"
