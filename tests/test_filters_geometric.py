@@ -129,3 +129,82 @@ def test_order_retrieval_keeps_the_retrieval_order_among_accepted():
     r, i = outs
     assert r.ids.tolist() == [3, 0, 1] and r.accepted.tolist() == [True, True, False]
     assert sorted(i.ids[:2].tolist()) == [0, 3] and np.all(np.diff(i.scores) <= 0)
+
+
+class _Table:
+    """A geometric filter whose features are frame ids and whose verification reads a hand-made table.
+
+    Isolates the filter's decisions (order, score, acceptance, when to stop) from OpenCV: ``table[c]``
+    is ``(inliers, matches)`` of the query against candidate frame ``c``.
+    """
+
+    def __init__(self, table: dict[int, tuple[int, int]], **cfg):
+        self.filt = REGISTRY.get("filter", "geometric").create({"min_inliers": 20, **cfg})
+        self.filt.start(FilterContext(None, np.arange(10), 4, 0, "dense", "ip"))
+        self.asked: list[int] = []
+        self.filt._of_keyframe = lambda keyframe: keyframe.frame
+        self.filt._of_frame = lambda frame: frame
+
+        def verify(query, frame):
+            self.asked.append(frame)
+            return table[frame]
+
+        self.filt.verify = verify
+
+    def __call__(self, ids, scores, accepted=None):
+        ids = np.array(ids)
+        accepted = np.ones(len(ids), bool) if accepted is None else np.array(accepted)
+        return self.filt.filter(Keyframe(9, 9, 9), QueryCandidates(ids, np.array(scores, np.float32), accepted))
+
+
+# candidates 1..4 in retrieval order (scores 0.9..0.6); 2 fails the check, 4 has the most inliers
+TABLE = {1: (30, 100), 2: (5, 80), 3: (25, 40), 4: (90, 300)}
+RETRIEVED = ([1, 2, 3, 4], [0.9, 0.8, 0.7, 0.6])
+
+
+def test_verification_mode_keeps_the_retrieval_order_and_score():
+    out = _Table(TABLE, order="retrieval", score="retrieval")(*RETRIEVED)
+    assert out.ids.tolist() == [1, 3, 4, 2]  # accepted in retrieval order, the rejected one last
+    assert out.accepted.tolist() == [True, True, True, False]
+    assert np.allclose(out.scores, [0.9, 0.7, 0.6, 0.8])
+
+
+def test_verification_mode_with_inlier_scores_and_ratio():
+    out = _Table(TABLE, order="retrieval", score="inliers")(*RETRIEVED)
+    assert out.ids.tolist() == [1, 3, 4, 2] and out.scores.tolist() == [30, 25, 90, 5]
+    ratio = _Table(TABLE, order="retrieval", score="ratio")(*RETRIEVED)
+    assert np.allclose(ratio.scores, [0.3, 25 / 40, 0.3, 5 / 80])
+
+
+def test_reranking_mode_sorts_by_inliers():
+    out = _Table(TABLE, order="inliers", score="inliers")(*RETRIEVED)
+    assert out.ids.tolist() == [4, 1, 3, 2] and out.scores.tolist() == [90, 30, 25, 5]
+    assert out.accepted.tolist() == [True, True, True, False]
+    kept = _Table(TABLE, order="inliers", score="retrieval")(*RETRIEVED)
+    assert kept.ids.tolist() == [4, 1, 3, 2] and np.allclose(kept.scores, [0.6, 0.9, 0.7, 0.8])
+
+
+def test_max_accepted_stops_at_the_first_that_passes():
+    """ORB-SLAM verifies candidates in retrieval order and takes the first that passes: max_accepted=1."""
+    table = _Table(TABLE, order="retrieval", score="retrieval", max_accepted=1)
+    out = table([2, 1, 3, 4], [0.9, 0.8, 0.7, 0.6])
+    assert table.asked == [2, 1]  # 3 and 4 are never verified
+    assert out.ids.tolist() == [1, 2, -1, -1] and out.accepted.tolist() == [True, False, False, False]
+    assert table.filt.info()["candidates_verified"] == 2
+    two = _Table(TABLE, order="retrieval", max_accepted=2)
+    two([2, 1, 3, 4], [0.9, 0.8, 0.7, 0.6])
+    assert two.asked == [2, 1, 3]
+
+
+def test_rejected_and_padded_slots_are_not_verified():
+    table = _Table(TABLE, order="retrieval", score="retrieval")
+    out = table([1, 3, 4, -1], [0.9, 0.7, 0.6, -np.inf], [True, False, True, False])
+    assert table.asked == [1, 4]
+    assert out.ids.tolist() == [1, 4, -1, -1] and out.accepted.tolist() == [True, True, False, False]
+
+
+def test_bad_score_and_max_accepted_are_named():
+    with pytest.raises(ConfigError, match="filter.geometric.score"):
+        REGISTRY.get("filter", "geometric").create({"score": "best"})
+    with pytest.raises(ConfigError, match="max_accepted"):
+        REGISTRY.get("filter", "geometric").create({"max_accepted": -1})

@@ -38,6 +38,7 @@ from lcdzoo_filters.config import GeometricConfig
 FEATURES = ("orb", "sift")
 MODELS = ("fundamental", "essential", "homography")
 ORDERS = ("retrieval", "inliers")
+SCORES = ("inliers", "retrieval", "ratio")
 _MIN_MATCHES = {"fundamental": 8, "essential": 5, "homography": 4}
 
 
@@ -50,6 +51,15 @@ class LocalFeatures:
         self.points, self.descriptors, self.size = points, descriptors, size
 
 
+def new_scores(kind: str, inliers: np.ndarray, matches: np.ndarray, retrieval: np.ndarray) -> np.ndarray:
+    """A verified candidate's new score: its inlier count, its retrieval score kept, or its inlier ratio."""
+    if kind == "inliers":
+        return inliers.astype(np.float64)
+    if kind == "retrieval":
+        return retrieval.astype(np.float64)
+    return np.divide(inliers, matches, out=np.zeros(len(inliers)), where=matches > 0)  # ratio
+
+
 class GeometricVerification(Filter):
     needs = frozenset({"image", "features"})
 
@@ -58,6 +68,8 @@ class GeometricVerification(Filter):
             raise ConfigError(f"filter.geometric.features must be one of {', '.join(FEATURES)}, got '{config.features}'")
         if config.order not in ORDERS:
             raise ConfigError(f"filter.geometric.order must be one of {', '.join(ORDERS)}, got '{config.order}'")
+        if config.score not in SCORES:
+            raise ConfigError(f"filter.geometric.score must be one of {', '.join(SCORES)}, got '{config.score}'")
         if config.model not in MODELS:
             raise ConfigError(f"filter.geometric.model must be one of {', '.join(MODELS)}, got '{config.model}'")
         if not 0 < config.ratio <= 1 or config.threshold <= 0 or not 0 < config.confidence < 1:
@@ -65,8 +77,11 @@ class GeometricVerification(Filter):
                 "filter.geometric: ratio must be in (0, 1], threshold > 0 and confidence in (0, 1); got "
                 f"{config.ratio}, {config.threshold}, {config.confidence}"
             )
-        if config.n_features < 8 or config.min_inliers < 0 or config.max_candidates < 0 or config.cache_frames < 1:
-            raise ConfigError("filter.geometric: n_features >= 8, min_inliers >= 0, max_candidates >= 0, cache_frames >= 1")
+        if (config.n_features < 8 or config.min_inliers < 0 or config.max_candidates < 0 or config.max_accepted < 0
+                or config.cache_frames < 1):
+            raise ConfigError("filter.geometric: n_features >= 8, min_inliers >= 0, max_candidates >= 0, max_accepted >= 0, "
+                              f"cache_frames >= 1; got {config.n_features}, {config.min_inliers}, {config.max_candidates}, "
+                              f"{config.max_accepted}, {config.cache_frames}")
         self.config = config
         self._detector: Any = None
         self.start(None)
@@ -164,14 +179,15 @@ class GeometricVerification(Filter):
         ti = np.array([m.trainIdx for m in good])
         return a.points[qi], b.points[ti]
 
-    def inliers(self, a: LocalFeatures, b: LocalFeatures) -> int:
-        """Inliers of the model MAGSAC fits to the ratio-test matches of ``a`` and ``b`` (0 when too few)."""
+    def verify(self, a: LocalFeatures, b: LocalFeatures) -> tuple[int, int]:
+        """``(inliers, matches)``: inliers of the model MAGSAC fits to the ratio-test matches of ``a`` and ``b``
+        (0 when too few) and the number of those matches."""
         import cv2
 
         pa, pb = self.match(a, b)
         c = self.config
         if len(pa) < _MIN_MATCHES[c.model]:
-            return 0
+            return 0, len(pa)
         cv2.setRNGSeed(int(c.seed))
         try:
             if c.model == "fundamental":
@@ -185,28 +201,44 @@ class GeometricVerification(Filter):
                 camera = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], np.float64)
                 model, mask = cv2.findEssentialMat(pa, pb, camera, cv2.USAC_MAGSAC, c.confidence, c.threshold, c.max_iters)
         except cv2.error:
-            return 0  # a degenerate set of matches: no model, no inliers
+            return 0, len(pa)  # a degenerate set of matches: no model, no inliers
         if model is None or mask is None:
-            return 0
-        return int(np.count_nonzero(mask))
+            return 0, len(pa)
+        return int(np.count_nonzero(mask)), len(pa)
+
+    def inliers(self, a: LocalFeatures, b: LocalFeatures) -> int:
+        """Inliers of the model MAGSAC fits to the ratio-test matches of ``a`` and ``b`` (0 when too few)."""
+        return self.verify(a, b)[0]
 
     def filter(self, keyframe: Keyframe, candidates: QueryCandidates) -> QueryCandidates:
+        c = self.config
         k = len(candidates.ids)
         query = self._of_keyframe(keyframe)
         slots = np.flatnonzero(np.asarray(candidates.accepted) & (np.asarray(candidates.ids) >= 0))
-        if self.config.max_candidates:
-            slots = slots[: self.config.max_candidates]
-        counts = np.array([self.inliers(query, self._of_frame(int(candidates.ids[s]))) for s in slots], np.int64)
+        if c.max_candidates:
+            slots = slots[: c.max_candidates]
+        counts, matches = [], []
+        for s in slots:  # in retrieval order; with max_accepted, stop once that many passed (ORB-SLAM stops at one)
+            n_in, n_match = self.verify(query, self._of_frame(int(candidates.ids[s])))
+            counts.append(n_in)
+            matches.append(n_match)
+            if c.max_accepted and sum(n >= c.min_inliers for n in counts) >= c.max_accepted:
+                break
+        slots = slots[: len(counts)]  # candidates not verified are dropped
+        counts_a, matches_a = np.array(counts, np.int64), np.array(matches, np.int64)
         self.n_verified += len(slots)
-        if self.config.order == "inliers":
-            order = np.lexsort((slots, -counts))  # most inliers first, ties in retrieval order
+        passed = counts_a >= c.min_inliers
+        new = new_scores(c.score, counts_a, matches_a, np.asarray(candidates.scores, np.float64)[slots])
+        if c.order == "inliers":
+            order = np.lexsort((slots, -counts_a))  # most inliers first, ties in retrieval order
         else:
-            order = np.lexsort((slots, counts < self.config.min_inliers))  # accepted first, retrieval order
+            order = np.lexsort((slots, ~passed))  # accepted first, each group in retrieval order
         ids = np.full(k, -1, np.int64)
         scores = np.full(k, -np.inf, np.float32)
+        accepted = np.zeros(k, bool)
         ids[: len(slots)] = np.asarray(candidates.ids)[slots[order]]
-        scores[: len(slots)] = counts[order]
-        accepted = (ids >= 0) & (scores >= self.config.min_inliers)
+        scores[: len(slots)] = new[order]
+        accepted[: len(slots)] = passed[order]
         return QueryCandidates(ids, scores, accepted)
 
     def add(self, keyframe: Keyframe) -> None:
@@ -219,5 +251,5 @@ class GeometricVerification(Filter):
         c = self.config
         return {"features": c.features, "n_features": c.n_features, "ratio": c.ratio, "model": c.model,
                 "estimator": "cv2.USAC_MAGSAC", "threshold_px": c.threshold, "min_inliers": c.min_inliers,
-                "max_candidates": c.max_candidates, "order": c.order, "frames_detected": self.n_detected,
+                "max_candidates": c.max_candidates, "max_accepted": c.max_accepted, "order": c.order, "score": c.score, "frames_detected": self.n_detected,
                 "frames_reused_from_descriptor": self.n_reused, "candidates_verified": self.n_verified}
