@@ -203,6 +203,7 @@ def _group_choices(parsed: list[Any], registry: Any) -> dict[str, list[str]]:
     from hydra.core.override_parser.types import ChoiceSweep, Glob
 
     chosen = {group: [name] for group, name in default_choices().items()}
+    chosen.update(_preset_choices(parsed))
     for ov in parsed:
         key = ov.key_or_group
         if key not in PART_GROUPS or ov.package or ov.is_delete():
@@ -223,6 +224,39 @@ def _group_choices(parsed: list[Any], registry: Any) -> dict[str, list[str]]:
             if name not in known:
                 _unknown_choice(key, name, known)
         chosen[key] = names
+    return chosen
+
+
+def _preset_choices(parsed: list[Any]) -> dict[str, list[str]]:
+    """Part choices made by ``+method=NAME`` (any preset group of conf/ outside the part groups): its
+    defaults list's ``override /descriptor: netvlad`` or ``override /filter: [seqslam, geometric]``.
+
+    So that ``+method=netvlad_geometric filter.geometric.min_inliers=30`` is checked against the
+    filters that method runs. Over a sweep (``+method=a,b``) a group's choices are the union; a
+    part group chosen on the command line itself still wins (it is applied after this).
+    """
+    from omegaconf import ListConfig
+
+    chosen: dict[str, list[str]] = {}
+    for ov in parsed:
+        group = ov.key_or_group
+        if group in PART_GROUPS or ov.package or ov.is_delete() or not (CONF_DIR / group).is_dir():
+            continue
+        names = list(ov.sweep_string_iterator()) if ov.is_discrete_sweep() else [str(ov.value())]
+        for name in names:
+            path = CONF_DIR / group / f"{name}.yaml"
+            if not path.is_file():
+                continue  # Hydra names a missing preset itself
+            for entry in _yaml_defaults(path):
+                if not hasattr(entry, "items"):
+                    continue
+                for key, value in entry.items():
+                    words = str(key).split()
+                    target = words[-1].lstrip("/").split("@")[0] if words and words[0] == "override" else ""
+                    if target not in PART_GROUPS:
+                        continue
+                    values = [str(v) for v in value] if isinstance(value, (list, ListConfig)) else [str(value)]
+                    chosen[target] = list(dict.fromkeys([*chosen.get(target, []), *values]))
     return chosen
 
 
@@ -248,12 +282,12 @@ def _unknown_choice(group: str, choice: str, known: set[str]) -> None:
     )
 
 
-def unknown_field_error(where: str, field_name: str, fields: set[str] | list[str]) -> ConfigError:
-    """The error for a field that a part's (or eval's) schema lacks, with the closest name."""
+def unknown_field_error(where: str, field_name: str, fields: set[str] | list[str], prefix: str = "") -> ConfigError:
+    """The error for a field that a part's (or eval's) schema lacks, with the closest name (as ``prefix.name``)."""
     import difflib
 
     known = sorted(set(fields) - {"name"})
-    prefix, _, _ = where.partition(" ")
+    prefix = prefix or where.partition(" ")[0]
     close = difflib.get_close_matches(field_name, known, n=1, cutoff=0.5)
     hint = f" Did you mean {prefix}.{close[0]}?" if close else ""
     return ConfigError(
@@ -300,7 +334,7 @@ def check_overrides(overrides: list[str], registry: Any) -> None:
             found = choice_fields("filter", field_name, registry)
             sub_field = rest.split(".")[1].split("[")[0] if rest.count(".") else ""
             if found is not None and sub_field and sub_field not in found[1]:
-                raise unknown_field_error(f"filter '{found[0]}'", sub_field, found[1])
+                raise unknown_field_error(f"filter '{found[0]}'", sub_field, found[1], prefix=f"filter.{field_name}")
             continue
         for choice in chosen.get(top, []):
             found = choice_fields(top, choice, registry)
