@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -49,6 +50,16 @@ def read_candidates(run: str) -> Candidates:
     row, rank = np.searchsorted(queries, c["query"].values), c["rank"].values
     ids[row, rank], scores[row, rank], accepted[row, rank] = c["candidate"], c["score"], c["accepted"]
     return Candidates(queries, ids, scores, accepted)
+
+
+def write_candidates(c: Candidates, folder: Path) -> None:
+    """``candidates.parquet`` as a run writes it: one row per (query, rank)."""
+    import pandas as pd
+
+    folder.mkdir(parents=True, exist_ok=True)
+    q, k = c.ids.shape
+    pd.DataFrame({"query": np.repeat(c.query, k), "rank": np.tile(np.arange(k), q), "candidate": c.ids.ravel(),
+                  "score": c.scores.ravel(), "accepted": c.accepted.ravel()}).to_parquet(folder / "candidates.parquet")
 
 
 def parse(text: str) -> dict[str, Any]:
@@ -110,6 +121,7 @@ def main() -> None:
     p.add_argument("run")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--configs", nargs="+", default=["order=inliers,score=inliers", "order=retrieval,score=retrieval"])
+    p.add_argument("--save", help="folder: write configuration i's candidates as i/candidates.parquet (regrade_tolerance.py reads it)")
     a = p.parse_args()
     registry = build_registry()
     cfg = compose(a.overrides, registry=registry)
@@ -141,6 +153,8 @@ def main() -> None:
         context = FilterContext(sequence, keyframes, k, int(ev.exclusion), "dense", "ip")
         out = run_on_candidates(chain, base, context)
         row(text, out, filt.n_verified / max(len(base.query), 1))
+        if a.save:
+            write_candidates(out, Path(a.save) / str(a.configs.index(text)))
     if memo.n_verify and memo.n_detect:
         print(f"cost (CPU, process time): {memo.detect_s * 1e3 / memo.n_detect:.1f} ms per detected frame "
               f"({memo.n_detect}), {memo.verify_s * 1e3 / memo.n_verify:.1f} ms per verified pair ({memo.n_verify}); "
