@@ -58,7 +58,7 @@ class _Frames:
 @pytest.mark.parametrize("cfg", [{}, {"model": "homography"}, {"model": "essential"}, {"features": "sift", "n_features": 500}])
 def test_a_warped_pair_is_accepted_and_an_unrelated_one_rejected(cfg):
     frames = _Frames()
-    filt = REGISTRY.get("filter", "geometric").create({"min_inliers": 30, **cfg})
+    filt = REGISTRY.get("filter", "geometric").create({"min_inliers": 30, "score": "inliers", **cfg})
     filt.start(FilterContext(frames, np.arange(3), 2, 0, "dense", "ip"))
     cands = QueryCandidates(np.array([1, 0]), np.array([0.9, 0.5], np.float32), np.array([True, True]))
     out = filt.filter(Keyframe(2, 2, 2, image=frames.images[2]), cands)
@@ -66,6 +66,16 @@ def test_a_warped_pair_is_accepted_and_an_unrelated_one_rejected(cfg):
     assert out.accepted.tolist() == [True, False]
     assert out.scores[0] > 100 and out.scores[1] < 30
     assert filt.info()["frames_detected"] == 3  # each frame once
+
+
+def test_by_default_geometry_picks_the_frame_and_the_retrieval_score_stays():
+    frames = _Frames()
+    filt = REGISTRY.get("filter", "geometric").create({"min_inliers": 30})
+    filt.start(FilterContext(frames, np.arange(3), 2, 0, "dense", "ip"))
+    cands = QueryCandidates(np.array([1, 0]), np.array([0.9, 0.5], np.float32), np.array([True, True]))
+    out = filt.filter(Keyframe(2, 2, 2, image=frames.images[2]), cands)
+    assert out.ids.tolist() == [0, 1] and out.accepted.tolist() == [True, False]
+    assert np.allclose(out.scores, [0.5, 0.9])  # each keeps its own retrieval score
 
 
 def test_features_are_detected_once_per_frame():
@@ -120,7 +130,7 @@ def test_order_retrieval_keeps_the_retrieval_order_among_accepted():
     frames = _Frames()
     frames.images.append(_warp(frames.images[0], degrees=-5.0))  # frame 3: the same scene again
     filt_r = REGISTRY.get("filter", "geometric").create({"min_inliers": 30, "order": "retrieval"})
-    filt_i = REGISTRY.get("filter", "geometric").create({"min_inliers": 30})
+    filt_i = REGISTRY.get("filter", "geometric").create({"min_inliers": 30, "score": "inliers"})
     cands = QueryCandidates(np.array([1, 3, 0]), np.array([0.9, 0.8, 0.5], np.float32), np.array([True, True, True]))
     outs = []
     for filt in (filt_r, filt_i):

@@ -40,8 +40,8 @@ class GeometricConfig(PartConfig):
     focal: float = 0.0  # essential only: focal length in pixels (0: the image's larger side)
     min_inliers: int = 20  # a candidate with fewer inliers is rejected
     order: str = "inliers"  # inliers (re-rank by inlier count) | retrieval (accepted first, in retrieval order, as ORB-SLAM)
-    score: str = "inliers"  # a verified candidate's new score: inliers | retrieval (kept: geometry only gates) | ratio (inliers / matches)
-    max_candidates: int = 10  # verify only the first n candidates (0: all K); the others are dropped (cost grows with n)
+    score: str = "retrieval"  # a verified candidate's score: retrieval (kept) | inliers | ratio (inliers / matches); see the docstring
+    max_candidates: int = 10  # verify only the first n candidates (0: all K); the others are dropped (~23 ms CPU each; 2 fit the budget)
     max_accepted: int = 0  # stop verifying once n candidates passed (0: verify all max_candidates; 1: ORB-SLAM's first loop)
     cache_frames: int = 5000  # frames whose features stay cached (each frame is detected once while cached)
     seed: int = 0  # OpenCV's RNG seed before each estimate (MAGSAC samples at random)

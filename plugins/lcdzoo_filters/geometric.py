@@ -4,14 +4,36 @@ Appearance descriptors say two images *look* alike; a loop closure needs the sam
 twice. For each of a query's candidates (the first ``max_candidates``, 0 = all K) the filter
 matches local features of the query and the candidate (ORB by default, SIFT with
 ``features=sift``) with Lowe's ratio test, fits a fundamental matrix (or an essential matrix, or a
-homography: ``model``) with OpenCV's USAC MAGSAC (``cv2.USAC_MAGSAC``) and takes the number of
-inliers as the candidate's new score, accepted at ``min_inliers``. Candidates it does not verify
-are dropped. ``order=inliers`` (default) re-ranks them by the inlier count (ties in retrieval order);
-``order=retrieval`` puts the accepted candidates first, each group in the retrieval order, as ORB-SLAM
-takes the first candidate that passes. Measured on Gardens Point with netvlad (per-query max recall at
-100 % precision, K=1): 0.005 with either order at the preset's +-2 frame ground truth, whose last
-stretch is off by 3-6 frames (day_right 369-380 against day_left +3..+6 hold 175-478 inliers and count
-as false); against a +-3 ground truth 0.34 (inliers) vs 0.025 (retrieval); against +-6 0.695 vs 0.75.
+homography: ``model``) with OpenCV's USAC MAGSAC (``cv2.USAC_MAGSAC``) and accepts the candidate at
+``min_inliers`` inliers. Candidates it does not verify are dropped; rejected ones stay, not accepted.
+
+Two modes, and a score:
+
+- ``order=inliers`` (default, re-ranking): the candidates sorted by inlier count, so the frame
+  sharing the most verified structure with the query comes first (ties in retrieval order).
+- ``order=retrieval`` (verification, ORB-SLAM's loop closer): the retrieval order kept, the accepted
+  candidates first; ``max_accepted=1`` stops at the first candidate that passes, as ORB-SLAM takes
+  the first loop candidate whose geometry holds (cost: the candidates tried until then).
+- ``score`` of a candidate: ``retrieval`` (default: the descriptor's similarity is kept; geometry
+  picks and gates the frame, retrieval says how sure the loop is), ``inliers`` (the inlier count),
+  or ``ratio`` (inliers / ratio-test matches).
+
+Why these defaults, measured on Gardens Point with netvlad (``benchmarks/sweep_geometric.py`` over
+one netvlad run, 299 queries, 200 with a loop; per-query max recall at 100 % precision at K=1, the
+paper's Top-K; netvlad alone 0.045, fine-grained 0.009): re-ranking with the retrieval score 0.070
+(fine-grained 0.014); verification with the retrieval score 0.035; either order with the inlier
+count as the score 0.005, because inlier counts follow texture rather than correctness: the queries
+with the most inliers (day_right 369-383, 175-496 inliers) are where the two traverses' alignment
+drifts past the preset's +-2 frames, so their right place counts as false and heads the ranking.
+The inlier score wins at K >= 5 (0.340 against 0.035: a query's true frame is among its top five
+with many inliers). ``min_inliers=30`` gives 0.110 at K=1 (50: 0.100), but that was chosen on the
+evaluated frames themselves, so the default stays 20.
+
+Cost: about 10 ms CPU to detect 2000 ORB features in a 960x540 frame (once per frame) and 23 ms CPU
+per verified candidate (matching and MAGSAC), so the default 10 candidates cost ~250 ms per query;
+``max_candidates=2`` fits the 100 ms budget with netvlad (22 ms encode + 10 ms the query's detection
++ 10 ms a candidate seen for the first time + 2 x 23 ms = ~88 ms on a quiet CPU), at a price on
+Gardens Point (K=1 0.020 re-ranking, 0.035 verifying: the true frame is often third or later).
 
 Features are detected once per frame and cached (``cache_frames`` most recent frames): the query's
 features when it arrives, a candidate's when it is first verified (its image read through the
