@@ -31,8 +31,9 @@ evaluated frames themselves, so the default stays 20.
 
 Cost: about 10 ms CPU to detect 2000 ORB features in a 960x540 frame (once per frame) and 23 ms CPU
 per verified candidate (matching and MAGSAC), so the default 10 candidates cost ~250 ms per query;
-``max_candidates=2`` fits the 100 ms budget with netvlad (22 ms encode + 10 ms the query's detection
-+ 10 ms a candidate seen for the first time + 2 x 23 ms = ~88 ms on a quiet CPU), at a price on
+``max_candidates=2`` fits the 100 ms budget with netvlad (22 ms encode with 2 threads + 10 ms the
+query's detection + 10 ms a candidate seen for the first time + 2 x 23 ms = ~88 ms; with one thread,
+46 ms encode, only ``max_candidates=1``), at a price on
 Gardens Point (K=1 0.020 re-ranking, 0.035 verifying: the true frame is often third or later).
 
 Features are detected once per frame and cached (``cache_frames`` most recent frames): the query's
