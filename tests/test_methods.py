@@ -62,3 +62,17 @@ def test_override_checks_follow_the_methods_choices():
     with pytest.raises(ConfigError, match="Did you mean filter.geometric.min_inliers"):
         check_overrides(["+method=netvlad_geometric", "filter.geometric.min_inlier=3"], REGISTRY)
     check_overrides(["+method=dbow,netvlad_geometric", "filter.geometric.min_inliers=30"], REGISTRY)  # a sweep: the union
+
+
+def test_the_pipelines_experiment_composes_with_each_listed_pair():
+    """conf/experiment/pipelines.yaml's commands (one sweep per dataset) pass the checks and compose."""
+    import re
+
+    text = (CONF_DIR / "experiment" / "pipelines.yaml").read_text()
+    commands = re.findall(r"python -m lcdzoo -m \+experiment=pipelines (dataset=\S+) (\+method=\S+)", text)
+    assert len(commands) == 3
+    for dataset, methods in commands:
+        check_overrides(["+experiment=pipelines", dataset, methods], REGISTRY)
+        for method in methods.partition("=")[2].split(","):
+            assert method in PIPELINES, method
+            compose(["+experiment=pipelines", dataset, f"+method={method}"], registry=REGISTRY)
