@@ -4,14 +4,37 @@ Appearance descriptors say two images *look* alike; a loop closure needs the sam
 twice. For each of a query's candidates (the first ``max_candidates``, 0 = all K) the filter
 matches local features of the query and the candidate (ORB by default, SIFT with
 ``features=sift``) with Lowe's ratio test, fits a fundamental matrix (or an essential matrix, or a
-homography: ``model``) with OpenCV's USAC MAGSAC (``cv2.USAC_MAGSAC``) and takes the number of
-inliers as the candidate's new score, accepted at ``min_inliers``. Candidates it does not verify
-are dropped. ``order=inliers`` (default) re-ranks them by the inlier count (ties in retrieval order);
-``order=retrieval`` puts the accepted candidates first, each group in the retrieval order, as ORB-SLAM
-takes the first candidate that passes. Measured on Gardens Point with netvlad (per-query max recall at
-100 % precision, K=1): 0.005 with either order at the preset's +-2 frame ground truth, whose last
-stretch is off by 3-6 frames (day_right 369-380 against day_left +3..+6 hold 175-478 inliers and count
-as false); against a +-3 ground truth 0.34 (inliers) vs 0.025 (retrieval); against +-6 0.695 vs 0.75.
+homography: ``model``) with OpenCV's USAC MAGSAC (``cv2.USAC_MAGSAC``) and accepts the candidate at
+``min_inliers`` inliers. Candidates it does not verify are dropped; rejected ones stay, not accepted.
+
+Two modes, and a score:
+
+- ``order=inliers`` (default, re-ranking): the candidates sorted by inlier count, so the frame
+  sharing the most verified structure with the query comes first (ties in retrieval order).
+- ``order=retrieval`` (verification, ORB-SLAM's loop closer): the retrieval order kept, the accepted
+  candidates first; ``max_accepted=1`` stops at the first candidate that passes, as ORB-SLAM takes
+  the first loop candidate whose geometry holds (cost: the candidates tried until then).
+- ``score`` of a candidate: ``retrieval`` (default: the descriptor's similarity is kept; geometry
+  picks and gates the frame, retrieval says how sure the loop is), ``inliers`` (the inlier count),
+  or ``ratio`` (inliers / ratio-test matches).
+
+Why these defaults, measured on Gardens Point with netvlad (``benchmarks/sweep_geometric.py`` over
+one netvlad run, 299 queries, 200 with a loop; per-query max recall at 100 % precision at K=1, the
+paper's Top-K; netvlad alone 0.045, fine-grained 0.009): re-ranking with the retrieval score 0.070
+(fine-grained 0.014); verification with the retrieval score 0.035; either order with the inlier
+count as the score 0.005, because inlier counts follow texture rather than correctness: the queries
+with the most inliers (day_right 369-383, 175-496 inliers) are where the two traverses' alignment
+drifts past the preset's +-2 frames, so their right place counts as false and heads the ranking.
+The inlier score wins at K >= 5 (0.340 against 0.035: a query's true frame is among its top five
+with many inliers). ``min_inliers=30`` gives 0.110 at K=1 (50: 0.100), but that was chosen on the
+evaluated frames themselves, so the default stays 20.
+
+Cost: about 10 ms CPU to detect 2000 ORB features in a 960x540 frame (once per frame) and 23 ms CPU
+per verified candidate (matching and MAGSAC), so the default 10 candidates cost ~250 ms per query;
+``max_candidates=2`` fits the 100 ms budget with netvlad (22 ms encode with 2 threads + 10 ms the
+query's detection + 10 ms a candidate seen for the first time + 2 x 23 ms = ~88 ms; with one thread,
+46 ms encode, only ``max_candidates=1``), at a price on
+Gardens Point (K=1 0.020 re-ranking, 0.035 verifying: the true frame is often third or later).
 
 Features are detected once per frame and cached (``cache_frames`` most recent frames): the query's
 features when it arrives, a candidate's when it is first verified (its image read through the
@@ -38,6 +61,7 @@ from lcdzoo_filters.config import GeometricConfig
 FEATURES = ("orb", "sift")
 MODELS = ("fundamental", "essential", "homography")
 ORDERS = ("retrieval", "inliers")
+SCORES = ("inliers", "retrieval", "ratio")
 _MIN_MATCHES = {"fundamental": 8, "essential": 5, "homography": 4}
 
 
@@ -50,6 +74,15 @@ class LocalFeatures:
         self.points, self.descriptors, self.size = points, descriptors, size
 
 
+def new_scores(kind: str, inliers: np.ndarray, matches: np.ndarray, retrieval: np.ndarray) -> np.ndarray:
+    """A verified candidate's new score: its inlier count, its retrieval score kept, or its inlier ratio."""
+    if kind == "inliers":
+        return inliers.astype(np.float64)
+    if kind == "retrieval":
+        return retrieval.astype(np.float64)
+    return np.divide(inliers, matches, out=np.zeros(len(inliers)), where=matches > 0)  # ratio
+
+
 class GeometricVerification(Filter):
     needs = frozenset({"image", "features"})
 
@@ -58,6 +91,8 @@ class GeometricVerification(Filter):
             raise ConfigError(f"filter.geometric.features must be one of {', '.join(FEATURES)}, got '{config.features}'")
         if config.order not in ORDERS:
             raise ConfigError(f"filter.geometric.order must be one of {', '.join(ORDERS)}, got '{config.order}'")
+        if config.score not in SCORES:
+            raise ConfigError(f"filter.geometric.score must be one of {', '.join(SCORES)}, got '{config.score}'")
         if config.model not in MODELS:
             raise ConfigError(f"filter.geometric.model must be one of {', '.join(MODELS)}, got '{config.model}'")
         if not 0 < config.ratio <= 1 or config.threshold <= 0 or not 0 < config.confidence < 1:
@@ -65,8 +100,11 @@ class GeometricVerification(Filter):
                 "filter.geometric: ratio must be in (0, 1], threshold > 0 and confidence in (0, 1); got "
                 f"{config.ratio}, {config.threshold}, {config.confidence}"
             )
-        if config.n_features < 8 or config.min_inliers < 0 or config.max_candidates < 0 or config.cache_frames < 1:
-            raise ConfigError("filter.geometric: n_features >= 8, min_inliers >= 0, max_candidates >= 0, cache_frames >= 1")
+        if (config.n_features < 8 or config.min_inliers < 0 or config.max_candidates < 0 or config.max_accepted < 0
+                or config.cache_frames < 1):
+            raise ConfigError("filter.geometric: n_features >= 8, min_inliers >= 0, max_candidates >= 0, max_accepted >= 0, "
+                              f"cache_frames >= 1; got {config.n_features}, {config.min_inliers}, {config.max_candidates}, "
+                              f"{config.max_accepted}, {config.cache_frames}")
         self.config = config
         self._detector: Any = None
         self.start(None)
@@ -164,14 +202,15 @@ class GeometricVerification(Filter):
         ti = np.array([m.trainIdx for m in good])
         return a.points[qi], b.points[ti]
 
-    def inliers(self, a: LocalFeatures, b: LocalFeatures) -> int:
-        """Inliers of the model MAGSAC fits to the ratio-test matches of ``a`` and ``b`` (0 when too few)."""
+    def verify(self, a: LocalFeatures, b: LocalFeatures) -> tuple[int, int]:
+        """``(inliers, matches)``: inliers of the model MAGSAC fits to the ratio-test matches of ``a`` and ``b``
+        (0 when too few) and the number of those matches."""
         import cv2
 
         pa, pb = self.match(a, b)
         c = self.config
         if len(pa) < _MIN_MATCHES[c.model]:
-            return 0
+            return 0, len(pa)
         cv2.setRNGSeed(int(c.seed))
         try:
             if c.model == "fundamental":
@@ -185,28 +224,44 @@ class GeometricVerification(Filter):
                 camera = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], np.float64)
                 model, mask = cv2.findEssentialMat(pa, pb, camera, cv2.USAC_MAGSAC, c.confidence, c.threshold, c.max_iters)
         except cv2.error:
-            return 0  # a degenerate set of matches: no model, no inliers
+            return 0, len(pa)  # a degenerate set of matches: no model, no inliers
         if model is None or mask is None:
-            return 0
-        return int(np.count_nonzero(mask))
+            return 0, len(pa)
+        return int(np.count_nonzero(mask)), len(pa)
+
+    def inliers(self, a: LocalFeatures, b: LocalFeatures) -> int:
+        """Inliers of the model MAGSAC fits to the ratio-test matches of ``a`` and ``b`` (0 when too few)."""
+        return self.verify(a, b)[0]
 
     def filter(self, keyframe: Keyframe, candidates: QueryCandidates) -> QueryCandidates:
+        c = self.config
         k = len(candidates.ids)
         query = self._of_keyframe(keyframe)
         slots = np.flatnonzero(np.asarray(candidates.accepted) & (np.asarray(candidates.ids) >= 0))
-        if self.config.max_candidates:
-            slots = slots[: self.config.max_candidates]
-        counts = np.array([self.inliers(query, self._of_frame(int(candidates.ids[s]))) for s in slots], np.int64)
+        if c.max_candidates:
+            slots = slots[: c.max_candidates]
+        counts, matches = [], []
+        for s in slots:  # in retrieval order; with max_accepted, stop once that many passed (ORB-SLAM stops at one)
+            n_in, n_match = self.verify(query, self._of_frame(int(candidates.ids[s])))
+            counts.append(n_in)
+            matches.append(n_match)
+            if c.max_accepted and sum(n >= c.min_inliers for n in counts) >= c.max_accepted:
+                break
+        slots = slots[: len(counts)]  # candidates not verified are dropped
+        counts_a, matches_a = np.array(counts, np.int64), np.array(matches, np.int64)
         self.n_verified += len(slots)
-        if self.config.order == "inliers":
-            order = np.lexsort((slots, -counts))  # most inliers first, ties in retrieval order
+        passed = counts_a >= c.min_inliers
+        new = new_scores(c.score, counts_a, matches_a, np.asarray(candidates.scores, np.float64)[slots])
+        if c.order == "inliers":
+            order = np.lexsort((slots, -counts_a))  # most inliers first, ties in retrieval order
         else:
-            order = np.lexsort((slots, counts < self.config.min_inliers))  # accepted first, retrieval order
+            order = np.lexsort((slots, ~passed))  # accepted first, each group in retrieval order
         ids = np.full(k, -1, np.int64)
         scores = np.full(k, -np.inf, np.float32)
+        accepted = np.zeros(k, bool)
         ids[: len(slots)] = np.asarray(candidates.ids)[slots[order]]
-        scores[: len(slots)] = counts[order]
-        accepted = (ids >= 0) & (scores >= self.config.min_inliers)
+        scores[: len(slots)] = new[order]
+        accepted[: len(slots)] = passed[order]
         return QueryCandidates(ids, scores, accepted)
 
     def add(self, keyframe: Keyframe) -> None:
@@ -219,5 +274,5 @@ class GeometricVerification(Filter):
         c = self.config
         return {"features": c.features, "n_features": c.n_features, "ratio": c.ratio, "model": c.model,
                 "estimator": "cv2.USAC_MAGSAC", "threshold_px": c.threshold, "min_inliers": c.min_inliers,
-                "max_candidates": c.max_candidates, "order": c.order, "frames_detected": self.n_detected,
+                "max_candidates": c.max_candidates, "max_accepted": c.max_accepted, "order": c.order, "score": c.score, "frames_detected": self.n_detected,
                 "frames_reused_from_descriptor": self.n_reused, "candidates_verified": self.n_verified}
