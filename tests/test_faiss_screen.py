@@ -159,14 +159,46 @@ def test_memory_counts_both_copies_and_the_share_is_reported():
     x = hard_vectors(100, 32, seed=2)
     index = FaissFlat(FlatConfig(precision="bf16"))
     index.add(x)
-    assert index.memory_bytes() == 100 * 32 * 4 + index._low.nbytes() >= 100 * 32 * 6
+    assert index.memory_bytes() == 100 * 32 * 4, "no bf16 copy before a query needs it"
     assert index.info()["rescored_share"] is None
     index.search(x[:1], 5, 90)
+    assert index.memory_bytes() == 100 * 32 * 4 + index._low.nbytes() >= 100 * 32 * 6
     assert 5 / 90 <= index.info()["rescored_share"] <= 1.0 and index.info()["bf16_queries"] == 1
     auto = FaissFlat(FlatConfig(bf16_from=10**9))  # auto: this prefix is below bf16_from
     auto.add(x)
     auto.search(x[:1], 5, 90)
     assert auto.info()["bf16_queries"] == 0 and auto.info()["rescored_share"] is None
+
+
+def test_the_bf16_copy_is_built_by_the_first_bf16_query_and_kept_in_step(monkeypatch):
+    """auto: prefixes below bf16_from take the float32 scan and hold no copy; the first one that
+    reaches it builds the copy from the float32 vectors, later adds extend it; the results are the
+    float32 stream's, bit for bit, on both sides of the switch."""
+    monkeypatch.setattr(screen, "fast_bf16", lambda: True)  # auto takes bf16 on any CPU (the product runs anywhere)
+    x = near_ties(300, 24, seed=5)
+    k, exclusion, switch = 10, 5, 150
+    ref_s, ref_i = run_stream(x, k, exclusion, precision="fp32")
+    index = FaissFlat(FlatConfig(bf16_from=switch * 24))
+    assert index.info()["precision"] == "bf16"
+    scores, ids = np.full_like(ref_s, -np.inf), np.full_like(ref_i, -1)
+    for t in range(len(x)):
+        if t - exclusion > 0:
+            scores[t], ids[t] = (a[0] for a in index.search(x[t : t + 1], k, t - exclusion))
+        if t - exclusion < switch:
+            assert index._low is None and index.memory_bytes() == len(index) * 24 * 4, t
+        else:
+            assert index._low.n == len(index), t
+        index.add(x[t : t + 1])
+    assert index._low.n == len(x) and index.memory_bytes() == len(x) * 24 * 4 + index._low.nbytes()
+    assert index.info()["bf16_queries"] == len(x) - exclusion - switch
+    assert np.array_equal(ids, ref_i)
+    assert np.array_equal(scores.view(np.int32), ref_s.view(np.int32))
+    batch = FaissFlat(FlatConfig(precision="bf16"))
+    batch.add(x)
+    assert batch._low is None
+    bat_s, bat_i = batch.search_causal(x, k, np.maximum(np.arange(len(x)) - exclusion, 0))  # the batch builds it too
+    assert batch._low.n == len(x) and np.array_equal(bat_i, ref_i)
+    assert np.array_equal(bat_s.view(np.int32), ref_s.view(np.int32))
 
 
 def _bf16_in_child(queue) -> None:

@@ -6,9 +6,11 @@ The vectors live in a Faiss ``IndexFlat``. A stream search scans only the prefix
 never read and the ``k`` result slots are never spent on recent frames.
 :meth:`FaissFlat.search_causal` evaluates all queries at once with blocked matrix products and a
 causal mask. All three paths return identical ids and bit-identical scores (``lcdzoo_faiss.exact``
-says why). ``precision=bf16`` (or ``auto`` on a CPU with AMX-BF16) keeps a bf16 copy of the
-vectors too, screens with bf16 products and re-scores the certified window in float32: the same
-results again (``lcdzoo_faiss.screen``). Scores are higher-is-better: the inner product (cosine on L2-normalised vectors) or, for
+says why). ``precision=bf16`` (or ``auto`` on a CPU with AMX-BF16) screens with bf16 products and
+re-scores the certified window in float32: the same results again (``lcdzoo_faiss.screen``). Its
+bf16 copy of the vectors is built by the first query that takes the bf16 path (a batch search, or a
+stream prefix of at least ``bf16_from`` elements) and kept in step by every add after it, so an
+``auto`` index whose queries all stay on the float32 scan holds and pays for no copy. Scores are higher-is-better: the inner product (cosine on L2-normalised vectors) or, for
 ``metric=l2``, the negative squared L2 distance. Padding is id -1 with score -inf.
 """
 
@@ -50,7 +52,8 @@ class FaissFlat(Index):
             raise ConfigError(f"index.bf16_from must be at least 0 elements, got {config.bf16_from}")
         self.bf16_from = int(config.bf16_from) if config.precision == "auto" else 0
         self.precision = screen.resolve(config.precision, self.metric)  # the path taken: fp32 or bf16
-        self._low: screen.Bf16Store | None = None  # the bf16 copy (precision=bf16)
+        self._low: screen.Bf16Store | None = None  # the bf16 copy: built by the first bf16 query (_bf16)
+        self._checked = False  # torch's bf16 accumulation checked at this d (_check_bf16)
         self.rescored = 0  # pairs re-scored in float32 by the bf16 stream (its share is reported by info)
         self.screened = 0  # pairs screened in bf16 by the stream
         self.bf16_queries = 0  # stream queries screened in bf16 (the others took the float32 scan)
@@ -81,11 +84,10 @@ class FaissFlat(Index):
         if vectors.ndim != 2:
             raise PluginOutputError(f"faiss_flat: expected (n, d) vectors, got shape {vectors.shape}")
         self._ensure(vectors.shape[1]).add(vectors)
-        if self.precision == "bf16":
-            if self._low is None:
-                self._low = self._bf16_store(vectors.shape[1])
-            if self._low is not None:
-                self._low.add(vectors)
+        if self.precision == "bf16" and not self._checked:
+            self._check_bf16(vectors.shape[1])
+        if self._low is not None:  # built by a query that took the bf16 path: kept in step from then on
+            self._low.add(vectors)
         if len(vectors):
             norms = np.linalg.norm(vectors.astype(np.float64), axis=1)
             self._max_norm = max(self._max_norm, float(norms.max()))
@@ -94,18 +96,31 @@ class FaissFlat(Index):
             if len(self) > self._scratch.shape[0]:
                 self._scratch = np.zeros(max(len(self), 2 * self._scratch.shape[0], 1024), dtype=np.float32)
 
-    def _bf16_store(self, d: int) -> screen.Bf16Store | None:
-        """The bf16 copy, once torch's bf16 product is seen to accumulate in float32 at ``d`` (the
-        bound assumes it); otherwise ``auto`` takes the float32 path and ``bf16`` is refused."""
+    def _check_bf16(self, d: int) -> None:
+        """Whether torch's bf16 product accumulates in float32 at ``d`` (the bound assumes it), checked
+        at the first add (cheap, once per ``d``): otherwise ``auto`` takes the float32 path and
+        ``bf16`` is refused before any search."""
+        self._checked = True
         if screen.accumulates_in_float32(d):
-            return screen.Bf16Store(d)
+            return
         if self.requested_precision == "bf16":
             raise ConfigError(
                 f"index.precision=bf16: torch's bf16 product does not accumulate in float32 here (d = {d}), "
                 "so its error bound does not hold; use index.precision=fp32 or auto"
             )
         self.precision = "fp32"
-        return None
+
+    def _bf16(self) -> screen.Bf16Store:
+        """The bf16 copy, built from the float32 vectors by the first query that takes the bf16 path
+        (under ``auto`` on short streams none does, and then no copy is ever held or paid for)."""
+        if self._low is None:
+            self._low = screen.Bf16Store(self._index.d)
+            self._low.add(self.database())
+        return self._low
+
+    def _takes_bf16(self, max_id: int) -> bool:
+        """A stream query takes the bf16 path when the index is bf16 and its prefix reaches ``bf16_from``."""
+        return self.precision == "bf16" and max_id * int(self._index.d) >= self.bf16_from
 
     def _store_norms2(self, values: np.ndarray) -> None:
         start = len(self) - len(values)
@@ -126,11 +141,12 @@ class FaissFlat(Index):
             return self._empty(n, max(k, 0))
         self._ensure(queries.shape[1])
         db = self.database()
-        if self._low is not None and max_id * self._low.d >= self.bf16_from:
+        if self._takes_bf16(max_id):
+            low = self._bf16()
             scores, ids = self._empty(n, k)
             for i in range(n):
                 s, j, rescored, self._shift = screen.prefix_search_bf16(
-                    self._low, db, queries[i], k, max_id, self._max_norm, self._shift
+                    low, db, queries[i], k, max_id, self._max_norm, self._shift
                 )
                 scores[i], ids[i] = s[0], j[0]
                 self.rescored += rescored
@@ -166,7 +182,7 @@ class FaissFlat(Index):
         if len(self) == 0 or k <= 0:
             return self._empty(queries.shape[0], max(k, 0))
         self._ensure(queries.shape[1])
-        block_screen = None if self._low is None else screen.BlockScreen(self._low, self._max_norm)
+        block_screen = screen.BlockScreen(self._bf16(), self._max_norm) if self.precision == "bf16" else None
         return exact.causal_search_blocks(
             self.database(),
             queries,
@@ -187,7 +203,7 @@ class FaissFlat(Index):
         return 0 if self._index is None else int(self._index.ntotal)
 
     def memory_bytes(self) -> int:
-        """The float32 vectors, and the bf16 copy's allocated rows when there is one."""
+        """The float32 vectors, and the bf16 copy's allocated rows once a query has built it."""
         fp32 = 0 if self._index is None else int(self._index.ntotal) * int(self._index.d) * 4
         return fp32 + (0 if self._low is None else self._low.nbytes())
 
