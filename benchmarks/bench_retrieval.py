@@ -9,6 +9,14 @@ Part 2 (scaling, synthetic clustered vectors, d = 128 by default): for every pre
 to 10^6, time per query (one query at a time, max_id = N - 100), the index's memory, and recall@1
 and @25 against exact search on the same queries.
 
+Part 3 (``--curve N``): recall@1/@25 against exact search vs ms per query, per approximate preset over
+its search-time grid (nprobe, efSearch, k_factor), on N synthetic vectors; the cheapest setting at
+recall@25 >= ``--target`` is marked. Part 4 (``--curve-data FILE.npz``): the same curves on a real
+dataset's descriptors (``benchmarks/capture_vectors.py``), the index trained on the run's training
+split and fed in stream order with the run's exclusion, so each setting's recall is the one the main
+job would record in ``retrieval_recall_vs_exact``. ``--curve-variants 'preset:field=value;...'`` adds
+a preset built with other construction fields. The preset defaults are chosen from these curves.
+
 Part 1 reports the best of ``--repeats`` runs of each mode, and measures its floor as often, in
 turn, so that a noisy neighbour on the host slows neither side alone.
 
@@ -258,11 +266,26 @@ def part2(registry, sizes: list[int], d: int, k: int, n_queries: int, train_size
 
 
 CURVES = {  # preset -> (its construction overrides, the search-time grid swept on one built index)
-    "faiss_ivf": ({}, [{"nprobe": p} for p in (4, 8, 16, 32, 64, 128)]),
-    "faiss_hnsw": ({}, [{"efSearch": e} for e in (16, 32, 64, 96, 128, 256)]),
-    "faiss_ivfpq": ({}, [{"nprobe": p, "k_factor": f} for p in (8, 16, 32) for f in (1, 4, 8, 16, 32)]),
+    "faiss_ivf": ({}, [{"nprobe": p} for p in (4, 8, 16, 32, 48, 64, 128, 256)]),
+    "faiss_hnsw": ({}, [{"efSearch": e} for e in (16, 32, 64, 96, 128, 192, 256)]),
+    "faiss_ivfpq": ({}, [{"nprobe": p, "k_factor": f} for p in (16, 32, 64) for f in (8, 16, 32, 64, 128)]),
     "faiss_sq8": ({}, [{"k_factor": f} for f in (1, 2, 4, 8, 16)]),
+    "faiss_factory": ({}, [{"nprobe": p} for p in (4, 8, 16, 32, 48, 64, 128, 256)]),
 }
+
+
+def curves(presets: list[str] | None, variants: list[str]) -> dict[str, tuple[str, dict, list[dict]]]:
+    """label -> (preset, construction overrides, grid): the presets asked for, then each variant
+    ``preset:field=value;...`` (the preset's grid on an index built with those overrides)."""
+    out = {name: (name, over, grid) for name, (over, grid) in CURVES.items() if not presets or name in presets}
+    for v in variants:
+        name, _, fields = v.partition(":")
+        over = {}
+        for item in filter(None, fields.split(";")):
+            key, _, value = item.partition("=")
+            over[key] = int(value) if value.lstrip("-").isdigit() else value
+        out[f"{name}[{fields}]"] = (name, {**CURVES[name][0], **over}, CURVES[name][1])
+    return out
 
 
 def set_search(index, settings: dict) -> None:
@@ -275,8 +298,35 @@ def set_search(index, settings: dict) -> None:
             refine.k_factor = float(value)
 
 
+def recall_vs_exact(ids: np.ndarray, truth: np.ndarray, kk: int) -> float:
+    """Recall@kk against exact search as the main job computes it (``lcdzoo.metrics.exact_recall``):
+    exact ids found among the first kk candidates, over the exact ids there are (-1: none)."""
+    a, b = np.asarray(ids)[:, :kk], np.asarray(truth)[:, :kk]
+    found = [len(set(x[x >= 0].tolist()) & set(y[y >= 0].tolist())) for x, y in zip(a, b, strict=True)]
+    total = int(np.sum(truth[:, :kk] >= 0))
+    return float(np.sum(found) / total) if total else 1.0
+
+
+def mark_cheapest(name: str, rows: list[dict], target: float) -> None:
+    """Print a preset's curve; ``chosen``: the fastest setting at recall@25 >= ``target``."""
+    ok = [r for r in rows if r["recall_at_25"] >= target]
+    best = min(ok, key=lambda r: r["ms_per_query"]) if ok else None
+    for r in rows:
+        r["chosen"] = r is best
+        setting = ",".join(f"{a}={b}" for a, b in r["settings"].items())
+        mark = f"  <- cheapest at R@25 >= {target:.2f}" if r is best else ""
+        print(f"{name:<13} {r['factory']:<30} {setting:<22} {r['ms_per_query']:>9.3f} {r['recall_at_1']:>6.3f} "
+              f"{r['recall_at_25']:>6.3f} {r['memory_bytes'] / 1e6:>8.1f} {r['build_s']:>7.1f}{mark}", flush=True)
+    if best is None:
+        print(f"{name:<13} no setting reaches R@25 >= {target}")
+
+
+CURVE_HEADER = f"{'index':<13} {'factory':<30} {'setting':<22} {'ms/query':>9} {'R@1':>6} {'R@25':>6} {'MB':>8} {'build s':>7}"
+
+
 def part3(
-    registry, n: int, d: int, k: int, n_queries: int, train_size: int, target: float, presets: list[str] | None = None
+    registry, n: int, d: int, k: int, n_queries: int, train_size: int, target: float, presets: list[str] | None = None,
+    variants: tuple[str, ...] = (),
 ) -> list[dict]:
     """Recall@K against exact search vs latency, per approximate preset, over its search-time grid;
     marks the cheapest setting that reaches ``target`` (the preset defaults are chosen from this)."""
@@ -288,14 +338,12 @@ def part3(
     max_id = max(1, n - 100)
     flat = registry.get("index", "faiss_flat").create({})
     flat.add(base)
-    exact_ids = np.stack([flat.search(queries[i : i + 1], k, max_id)[1][0] for i in range(n_queries)])
+    exact_ids = flat.search_causal(queries, k, np.full(n_queries, max_id))[1]  # exact: what search returns
     del flat
     records: list[dict] = []
-    print(f"{'index':<12} {'factory':<28} {'setting':<28} {'ms/query':>9} {'R@1':>6} {'R@25':>6} {'MB':>8}")
-    for name, (over, grid) in CURVES.items():
-        if presets and name not in presets:
-            continue
-        index = registry.get("index", name).create({**over, "train_size": train_size})
+    print(CURVE_HEADER)
+    for name, (preset, over, grid) in curves(presets, variants).items():
+        index = registry.get("index", preset).create({**over, "train_size": train_size})
         t0 = time.perf_counter()
         if index.needs_training:
             index.train(train)
@@ -310,21 +358,60 @@ def part3(
             for i in range(n_queries):
                 ids[i] = index.search(queries[i : i + 1], k, max_id)[1][0]
             per_query = (time.perf_counter() - t0) * 1e3 / n_queries
-            r1 = float(np.mean(ids[:, 0] == exact_ids[:, 0]))
-            r25 = float(np.mean([len(set(a) & set(b)) / k for a, b in zip(ids.tolist(), exact_ids.tolist(), strict=True)]))
-            rows.append({"part": 3, "N": n, "d": d, "index": name, "factory": index.info()["factory"],
-                         "settings": settings, "ms_per_query": per_query, "recall_at_1": r1, "recall_at_25": r25,
+            rows.append({"part": 3, "data": f"synthetic {n}", "N": n, "d": d, "index": name,
+                         "factory": index.info()["factory"], "settings": settings, "ms_per_query": per_query,
+                         "recall_at_1": recall_vs_exact(ids, exact_ids, 1),
+                         "recall_at_25": recall_vs_exact(ids, exact_ids, k),
                          "memory_bytes": index.memory_bytes(), "build_s": build})
-        ok = [r for r in rows if r["recall_at_25"] >= target]
-        best = min(ok, key=lambda r: r["ms_per_query"]) if ok else None
-        for r in rows:
-            r["chosen"] = r is best
-            setting = ",".join(f"{a}={b}" for a, b in r["settings"].items())
-            mark = f"  <- cheapest at R@25 >= {target:.2f}" if r is best else ""
-            print(f"{name:<12} {r['factory']:<28} {setting:<28} {r['ms_per_query']:>9.3f} {r['recall_at_1']:>6.3f} "
-                  f"{r['recall_at_25']:>6.3f} {r['memory_bytes'] / 1e6:>8.1f}{mark}", flush=True)
-        if best is None:
-            print(f"{name:<12} no setting reaches R@25 >= {target}")
+        mark_cheapest(name, rows, target)
+        records += rows
+        del index
+        gc.collect()
+    return records
+
+
+def part4(registry, path: Path, target: float, presets: list[str] | None = None, variants: tuple[str, ...] = ()) -> list[dict]:
+    """The curves on a real dataset's descriptors (``benchmarks/capture_vectors.py``), in stream
+    order as the main job runs: each keyframe searches its prefix ``[0, max_id)`` with every
+    setting of the grid in turn, then is added; recall against the exact stream (``faiss_flat``)."""
+    data = np.load(path)
+    train, vectors, max_ids, k = data["train"], data["vectors"], data["max_ids"], int(data["k"])
+    q_rows = np.flatnonzero(max_ids > 0)
+    flat = registry.get("index", "faiss_flat").create({})
+    flat.add(vectors)
+    truth = flat.search_causal(vectors[q_rows], k, max_ids[q_rows])[1]
+    del flat
+    print(f"{path.name}: {len(vectors)} keyframes, d = {vectors.shape[1]}, {len(q_rows)} queries, "
+          f"{len(train)} training vectors, K = {k}")
+    print(CURVE_HEADER)
+    records: list[dict] = []
+    for name, (preset, over, grid) in curves(presets, variants).items():
+        index = registry.get("index", preset).create(dict(over))
+        t0 = time.perf_counter()
+        if index.needs_training:
+            index.train(train)
+        build = time.perf_counter() - t0
+        ids = np.full((len(grid), len(q_rows), k), -1, np.int64)
+        spent = np.zeros(len(grid))
+        add_s, row = 0.0, 0
+        for i in range(len(vectors)):
+            if max_ids[i] > 0:
+                for j, settings in enumerate(grid):
+                    set_search(index, settings)
+                    t0 = time.perf_counter()
+                    ids[j, row] = index.search(vectors[i : i + 1], k, int(max_ids[i]))[1][0]
+                    spent[j] += time.perf_counter() - t0
+                row += 1
+            t0 = time.perf_counter()
+            index.add(vectors[i : i + 1])
+            add_s += time.perf_counter() - t0
+        rows = [{"part": 4, "data": path.stem, "N": len(vectors), "d": int(vectors.shape[1]), "index": name,
+                 "factory": index.info()["factory"], "settings": settings,
+                 "ms_per_query": spent[j] * 1e3 / max(len(q_rows), 1),
+                 "recall_at_1": recall_vs_exact(ids[j], truth, 1), "recall_at_25": recall_vs_exact(ids[j], truth, k),
+                 "memory_bytes": index.memory_bytes(), "build_s": build + add_s}
+                for j, settings in enumerate(grid)]
+        mark_cheapest(name, rows, target)
         records += rows
         del index
         gc.collect()
@@ -345,7 +432,11 @@ def main() -> None:
     ap.add_argument("--curve", type=int, default=0, metavar="N",
                     help="part 3: the recall-latency curve of every approximate preset on N synthetic vectors")
     ap.add_argument("--target", type=float, default=0.95, help="part 3: the recall@25 a preset must reach")
-    ap.add_argument("--curve-presets", nargs="+", default=None, help="part 3: only these presets")
+    ap.add_argument("--curve-presets", nargs="+", default=None, help="parts 3 and 4: only these presets")
+    ap.add_argument("--curve-variants", nargs="+", default=[], metavar="PRESET:FIELD=VALUE;...",
+                    help="parts 3 and 4: also a preset built with other construction fields (e.g. 'faiss_ivfpq:m=64;dout=960')")
+    ap.add_argument("--curve-data", type=Path, nargs="+", default=[], metavar="NPZ",
+                    help="part 4: the curves on real descriptors, in stream order (benchmarks/capture_vectors.py)")
     ap.add_argument("--repeats", type=int, default=3, help="part 1: best of this many runs, floors too")
     ap.add_argument("--precisions", nargs="+", default=None,
                     help="part 1: faiss_flat precisions to compare (default: fp32, and bf16 where the CPU has AMX)")
@@ -374,7 +465,10 @@ def main() -> None:
         if args.curve:
             print(f"\n== Part 3: recall-latency curves, N = {args.curve}, d = {args.scaling_dim}, K = 25 ==")
             records += part3(registry, args.curve, args.scaling_dim, 25, args.queries, args.train_size, args.target,
-                             args.curve_presets)
+                             args.curve_presets, args.curve_variants)
+        for path in args.curve_data:
+            print(f"\n== Part 4: recall-latency curves on {path} (stream order, exclusion as the run's) ==")
+            records += part4(registry, path, args.target, args.curve_presets, args.curve_variants)
     if args.json is not None:
         args.json.write_text(json.dumps(records, indent=1, default=float))
         print(f"wrote {len(records)} rows to {args.json}")
