@@ -193,12 +193,13 @@ def part1(
     return lines, records
 
 
-SCALING_PRESETS = {
+SCALING_PRESETS = {  # every preset at its defaults
     "faiss_flat": {},
-    "faiss_ivf": {"nprobe": 16},
-    "faiss_hnsw": {"efSearch": 64},
-    "faiss_ivfpq": {"m": 32, "nprobe": 16},
+    "faiss_ivf": {},
+    "faiss_hnsw": {},
+    "faiss_ivfpq": {},
     "faiss_sq8": {},
+    "faiss_factory": {},
 }
 
 

@@ -229,3 +229,30 @@ def test_quantised_presets_rerank_with_a_refine_stage(registry, name):
     assert recall >= 0.95, recall
     with pytest.raises(ConfigError, match="k_factor"):
         registry.get("index", name).create({"k_factor": 0.5})
+
+
+def isotropic(n: int, d: int, seed: int) -> np.ndarray:
+    """Whitened-descriptor-like unit vectors (NetVLAD with PCA whitening: variance in every direction),
+    where inverted lists and a PCA to fewer dimensions lose most: the world's hard case."""
+    x = np.random.default_rng(seed).standard_normal((n, d)).astype(np.float32)
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("name", ["faiss_ivf", "faiss_hnsw", "faiss_ivfpq", "faiss_sq8", "faiss_factory"])
+def test_preset_defaults_recall_exact_search_on_whitened_descriptors(registry, name):
+    """Every approximate preset at its defaults recalls >= 0.95 @25 of exact search on data like the
+    default world's NetVLAD vectors (there the former defaults recalled 0.26-0.96: ivfpq 0.26, ivf
+    0.74, factory 0.29; benchmarks/bench_retrieval.py --curve-data)."""
+    d, n = 320, 2000
+    index = registry.get("index", name).create({"train_size": 1200})
+    if index.needs_training:
+        index.train(isotropic(1200, d, seed=1))
+    x = isotropic(n, d, seed=2)
+    index.add(x)
+    flat = registry.get("index", "faiss_flat").create({})
+    flat.add(x)
+    queries = x[-60:] + np.float32(0.5) * isotropic(60, d, seed=3)  # near stored vectors, not copies
+    got = index.search(queries, 25, n - 100)[1]
+    want = flat.search(queries, 25, n - 100)[1]
+    recall = np.mean([len(set(a) & set(b)) / 25 for a, b in zip(got.tolist(), want.tolist(), strict=True)])
+    assert recall >= 0.95, (name, index.info()["factory"], recall)

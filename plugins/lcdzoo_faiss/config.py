@@ -64,39 +64,55 @@ class FaissConfig(PartConfig):
     k_factor: float = 1.0  # Faiss's name; a refine stage (",RFlat"): re-ranks k_factor * K candidates exactly
 
 
+# The approximate presets' defaults are the cheapest settings that reach recall@25 >= 0.95 against exact
+# search on the default world's and Gardens Point's NetVLAD vectors (in stream order, trained on their
+# training splits) and on 10^6 synthetic vectors (d = 128): `benchmarks/bench_retrieval.py --curve-data
+# world.npz gardens_point.npz --curve 1000000` (the table is in the README). The world is the hard case:
+# its whitened descriptors spread variance over all 999 directions, so few inverted lists hold a
+# query's neighbours and a PCA to 256 dimensions keeps only part of each score.
+
+
 @dataclass
 class IVFConfig(FaissConfig):
+    # nprobe 16 recalled 0.74 @25 on the world (IVF30: its neighbours spread over the lists), 32: 1.00;
+    # Gardens Point (IVF45) 0.978 / 0.998
     factory: str = "IVF{nlist},Flat"
-    nprobe: int = 16
+    nprobe: int = 32
 
 
 @dataclass
 class HNSWConfig(FaissConfig):
+    # efSearch 64 recalled 0.956 @25 on the world, 0.953 at 10^6 (issue 14): no margin; 96: 0.982 on the world
     factory: str = "HNSW{M}"
-    efSearch: int = 64
+    efSearch: int = 96
 
 
 @dataclass
 class IVFPQConfig(FaissConfig):
     # PCAR: PCA + random rotation, which balances variance over the PQ sub-spaces; OPQ
     # ("OPQ{m}_{dout},IVF{nlist},PQ{m}") learns the rotation but trains minutes longer.
-    # RFlat re-ranks k_factor * K candidates on the float32 vectors: PQ codes alone recalled 0.34 @25
-    # of exact search at 10^5 (0.05 at 10^6); k_factor 4 gave 0.98, 8 gave 1.00 at 10^5
-    # (benchmarks/bench_retrieval.py --curve); the float32 copy costs 4 d bytes per vector.
+    # RFlat re-ranks k_factor * K candidates on the float32 vectors (4 d bytes per vector): the codes
+    # rank coarsely where a PCA to 256 dimensions drops much of the variance (the world's whitened
+    # 999-d NetVLAD): recall@25 there 0.69 at k_factor 8, 0.94 at 32, 0.99 at 64 (nprobe 32).
     factory: str = "PCAR{dout},IVF{nlist},PQ{m},RFlat"
-    nprobe: int = 16
+    nprobe: int = 32
     m: int = 32
-    k_factor: float = 8.0
+    k_factor: float = 64.0
 
 
 @dataclass
 class SQ8Config(FaissConfig):
-    # SQ8 codes alone recalled 0.88 @25 at 10^5 (0.68 at 10^6); RFlat with k_factor 2 gave 0.999 at
-    # 10^5 (benchmarks/bench_retrieval.py --curve); 8 leaves a margin at 10^6 for little time
+    # SQ8 codes alone recalled 0.986 @25 on the world, 0.88 at 10^5 and 0.68 at 10^6 synthetic vectors;
+    # RFlat with k_factor 2 gave 1.00 on the world and Gardens Point
     factory: str = "SQ8,RFlat"
     k_factor: float = 8.0
 
 
 @dataclass
 class FactoryConfig(FaissConfig):
-    factory: str = "IVF256,Flat"
+    # any factory string; the default is an inverted file over 8-bit codes re-ranked in float32. The
+    # former default IVF256,Flat recalled 0.29 @25 on the world at nprobe 16 (256 lists from 1200
+    # training vectors); this one 1.00 on the world and Gardens Point at nprobe 32
+    factory: str = "IVF{nlist},SQ8,RFlat"
+    nprobe: int = 32
+    k_factor: float = 8.0

@@ -24,7 +24,8 @@ def lcdzoo_register_indexes(registry):
         ("faiss_ivfpq", c.IVFPQConfig, "PCA rotation, inverted file and product quantiser, re-ranked in float32",
          {"m": 8, "train_size": 300}),
         ("faiss_sq8", c.SQ8Config, "8-bit scalar quantiser, exhaustive scan, re-ranked in float32", None),
-        ("faiss_factory", c.FactoryConfig, "any Faiss factory string: index.factory='IVF256,Flat'",
+        ("faiss_factory", c.FactoryConfig, "any Faiss factory string (index.factory='IVF256,Flat'); default "
+         "IVF{nlist},SQ8,RFlat: inverted file over 8-bit codes, re-ranked in float32",
          {"factory": "IVF8,Flat"}),
     ]
     for name, cfg, summary, tiny in presets:
