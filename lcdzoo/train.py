@@ -33,11 +33,13 @@ class TrainConfig:
     batch: int = 16  # anchors (triplet tuples) per optimiser step
     negatives: int = 5  # hardest negatives per anchor (mined with the current model)
     seed: int = 0  # k-means initialisation, anchor order, torch
-    max_frames: int = 600  # at most this many (evenly spaced) training frames
+    max_frames: int = 1000  # at most this many (evenly spaced) training frames (the descriptor's fit_images)
     max_dist: float = 1.5  # positives: metres (the ground truth's radius)
     max_angle: float = 0.3  # positives: radians
     exclusion: int = 10  # positives are more than this many (used) frames apart
     negative_dist: float = 25.0  # negatives: metres
+    projection: bool = True  # train the PCA-whitening (descriptor.pca_dim, .whiten) with the layer, from PCA
+    projection_lr: float = 0.0  # Adam learning rate of the projection; 0: train.lr
     device: str = "auto"  # auto (CUDA when available), cpu, cuda
     threads: int = 0  # CPU threads for torch, BLAS and Faiss together (0: every core)
     out: str = ""  # checkpoint path; empty: outputs/train/<descriptor>_<dataset>_<hash>.pt
@@ -81,6 +83,8 @@ def check(cfg: TrainConfig) -> None:
     for name in ("lr", "margin", "max_dist", "max_angle", "negative_dist"):
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"train.{name} must be > 0, got {getattr(cfg, name)}")
+    if cfg.projection_lr < 0:
+        raise ConfigError(f"train.projection_lr must be >= 0 (0: train.lr), got {cfg.projection_lr}")
     if cfg.exclusion < 0:
         raise ConfigError(f"train.exclusion must be >= 0 frames, got {cfg.exclusion}")
 

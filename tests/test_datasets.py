@@ -163,3 +163,25 @@ def test_nordland_preset_layout():
     assert seq.files[0].name == "images-00180.png" and "summer" in str(seq.files[0])
     assert "winter" in str(seq.files[3559])
     assert len(seq.training_split()) == 400  # Gardens Point, never the evaluated frames
+
+
+def test_train_dataset_is_another_dataset_made_on_first_use(tmp_path, monkeypatch):
+    """dataset.train_dataset: another registered dataset's frames as the training split, generated only when asked."""
+    from lcdzoo.errors import ConfigError
+
+    monkeypatch.setenv("LCDZOO_CACHE", str(tmp_path / "cache"))
+    a, b = _images(tmp_path / "a", 5), _images(tmp_path / "b", 5)
+    world = {"name": "world", "preset": "tiny", "appearance": "none", "n_frames": 12, "progress": False,
+             "width": 64, "height": 32, "label": "town at 64x32"}
+    seq = _dataset("traverses", folders=[str(a), str(b)], train_dataset=world)
+    assert not (tmp_path / "cache" / "world").exists()  # a run that fits nothing generates nothing
+    training = seq.training_split()
+    assert training is seq.training_split() and len(training) == 12
+    assert training.name.startswith("town at 64x32 (world/tiny/sequence-seed0") and training.load(0).shape == (32, 64, 3)
+    assert training.poses.shape == (12, 4, 4) and training.info()["train_dataset"]["name"] == "world"
+    with pytest.raises(DatasetError, match="not both"):
+        _dataset("traverses", folders=[str(a), str(b)], train_folders=[str(a)], train_dataset=world)
+    with pytest.raises(DatasetError, match="needs the name"):
+        _dataset("traverses", folders=[str(a), str(b)], train_dataset={"width": 8}).training_split()
+    with pytest.raises(ConfigError, match="widht"):
+        _dataset("traverses", folders=[str(a), str(b)], train_dataset={"name": "world", "widht": 8}).training_split()

@@ -7,6 +7,7 @@ asks for a frame, so decoding is timed apart from encoding and a long sequence c
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +93,7 @@ class ImageFiles(Sequence):
         grey: bool = False,
         poses: np.ndarray | None = None,
         timestamps: np.ndarray | None = None,
-        training: Sequence | None = None,
+        training: Sequence | Callable[[], Sequence | None] | None = None,
         info: dict[str, Any] | None = None,
     ):
         self.files = files
@@ -121,7 +122,10 @@ class ImageFiles(Sequence):
         return self._timestamps
 
     def training_split(self) -> Sequence | None:
-        return self._training
+        """The training split; one given as a function (a dataset to generate) is made on first use."""
+        if callable(self._training) and not isinstance(self._training, Sequence):
+            self._training = self._training()
+        return self._training  # type: ignore[return-value]
 
     def info(self) -> dict[str, Any]:
         return {"n_frames": len(self), **self._info}

@@ -7,22 +7,25 @@
 - ``traverses``: several folders played one after another (summer then winter); frame ``i`` of a
   later traverse revisits frames ``i - tolerance .. i + tolerance`` of every earlier one.
 
-Each accepts ``train_folders``: image folders that fitted descriptors learn on, so that the
-evaluated frames are not used for fitting.
+Each accepts ``train_folders`` (image folders) or ``train_dataset`` (another registered dataset,
+e.g. a generated world at the evaluated resolution): what fitted descriptors learn on, so that the
+evaluated frames are not used for fitting (:mod:`lcdzoo_datasets.training`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from lcdzoo.api import DatasetConfig, GroundTruthPairs
 from lcdzoo.errors import DatasetError
 from lcdzoo.poses import read_poses, read_times
-from lcdzoo_datasets.images import ImageFiles, list_images, training_from_folders
+from lcdzoo_datasets.images import ImageFiles, list_images
 from lcdzoo_datasets.loops import read_loop_matrix, read_loop_pairs
+from lcdzoo_datasets.training import training_split
 
 
 @dataclass
@@ -34,6 +37,7 @@ class KittiConfig(DatasetConfig):
     grey: bool = False
     train_folders: list[str] = field(default_factory=list)
     train_stride: int = 1
+    train_dataset: dict[str, Any] = field(default_factory=dict)  # {name: world, ...}: another dataset's frames
 
 
 @dataclass
@@ -47,6 +51,7 @@ class FolderConfig(DatasetConfig):
     grey: bool = False
     train_folders: list[str] = field(default_factory=list)
     train_stride: int = 1
+    train_dataset: dict[str, Any] = field(default_factory=dict)  # {name: world, ...}: another dataset's frames
 
 
 @dataclass
@@ -57,6 +62,7 @@ class TraversesConfig(DatasetConfig):
     grey: bool = False
     train_folders: list[str] = field(default_factory=list)
     train_stride: int = 1
+    train_dataset: dict[str, Any] = field(default_factory=dict)  # {name: world, ...}: another dataset's frames
 
 
 def _check_count(n_images: int, n_other: int, what: str, path: Path | str, images: Path | str) -> None:
@@ -102,7 +108,7 @@ def kitti(config: KittiConfig) -> ImageFiles:
         grey=config.grey,
         poses=poses,
         timestamps=times,
-        training=training_from_folders(list(config.train_folders), config.train_stride, config.grey),
+        training=training_split(list(config.train_folders), config.train_stride, config.grey, config.train_dataset),
         info={"root": str(root), "sequence": config.sequence, "camera": config.camera},
     )
 
@@ -119,7 +125,7 @@ def folder(config: FolderConfig) -> ImageFiles:
     common = {
         "name": config.label or images.name,
         "grey": config.grey,
-        "training": training_from_folders(list(config.train_folders), config.train_stride, config.grey),
+        "training": training_split(list(config.train_folders), config.train_stride, config.grey, config.train_dataset),
         "info": {"images": str(images), "ground_truth": given[0]},
     }
     times = None
@@ -167,7 +173,7 @@ def traverses(config: TraversesConfig) -> ImageFiles:
         pairs,
         name=config.label or "traverses",
         grey=config.grey,
-        training=training_from_folders(list(config.train_folders), config.train_stride, config.grey),
+        training=training_split(list(config.train_folders), config.train_stride, config.grey, config.train_dataset),
         info={
             "folders": [str(Path(f).expanduser()) for f in config.folders],
             "frames_per_traverse": n,

@@ -207,7 +207,9 @@ def _from_matlab_struct(path: Path) -> NetVLADCheckpoint:
 
 #: lcdzoo's own layout: a NetVLAD layer trained by ``python -m lcdzoo.train`` on a frozen Lite0
 TRAINED_FORMAT = "lcdzoo-netvlad"
-TRAINED_VERSION = 1
+TRAINED_VERSION = 2
+#: versions this lcdzoo reads (1: the layer only; 2: optionally a trained projection ``whiten.*``)
+TRAINED_VERSIONS = (1, 2)
 
 
 @dataclass
@@ -223,6 +225,8 @@ class TrainedLayer:
     assign_bias: torch.Tensor  # (K,)
     alpha: float
     record: str  # the training record (JSON)
+    whiten_weight: torch.Tensor | None = None  # (D, K*C) PCA-whitening trained with the layer
+    whiten_bias: torch.Tensor | None = None  # (D,)
 
     @property
     def clusters(self) -> int:
@@ -237,9 +241,10 @@ def load_trained_layer(path: str | Path) -> TrainedLayer | None:
     obj = torch_load_safe(path)
     if not isinstance(obj, dict) or obj.get("format") != TRAINED_FORMAT:
         return None
-    if obj.get("version") != TRAINED_VERSION:
+    if obj.get("version") not in TRAINED_VERSIONS:
         raise CheckpointError(f"'{path}' is an {TRAINED_FORMAT} checkpoint of version {obj.get('version')}; "
-                              f"this lcdzoo reads version {TRAINED_VERSION}: retrain it with python -m lcdzoo.train")
+                              f"this lcdzoo reads versions {', '.join(map(str, TRAINED_VERSIONS))}: retrain it "
+                              "with python -m lcdzoo.train")
     state = obj.get("state_dict", {})
     needed = ("pool.centroids", "pool.conv.weight", "pool.conv.bias")
     if not all(isinstance(state.get(k), torch.Tensor) for k in needed):
@@ -249,9 +254,20 @@ def load_trained_layer(path: str | Path) -> TrainedLayer | None:
         raise CheckpointError(f"'{path}': pool.centroids {tuple(centroids.shape)}, pool.conv.weight "
                               f"{tuple(state['pool.conv.weight'].shape)} and pool.conv.bias "
                               f"{tuple(state['pool.conv.bias'].shape)} do not fit one (K, C) layer")
+    whiten_w, whiten_b = state.get("whiten.weight"), state.get("whiten.bias")
+    if (whiten_w is None) != (whiten_b is None):
+        raise CheckpointError(f"'{path}': a trained projection needs both whiten.weight and whiten.bias")
+    if whiten_w is not None:
+        k, c = centroids.shape
+        if (not isinstance(whiten_w, torch.Tensor) or not isinstance(whiten_b, torch.Tensor) or whiten_w.ndim != 2
+                or whiten_w.shape[1] != k * c or tuple(whiten_b.shape) != (whiten_w.shape[0],)):
+            raise CheckpointError(f"'{path}': whiten.weight {tuple(getattr(whiten_w, 'shape', ()))} and whiten.bias "
+                                  f"{tuple(getattr(whiten_b, 'shape', ()))} do not project a {k * c}-d NetVLAD vector")
+        whiten_w, whiten_b = whiten_w.float(), whiten_b.float()
     return TrainedLayer(
         path=str(path), backbone=str(obj.get("backbone")), layer=str(obj.get("layer")),
         weights=dict(obj.get("weights") or {}), centroids=centroids,
         assign_weight=state["pool.conv.weight"].float(), assign_bias=state["pool.conv.bias"].float(),
         alpha=float(obj.get("alpha", float("nan"))), record=str(obj.get("record", "")),
+        whiten_weight=whiten_w, whiten_bias=whiten_b,
     )

@@ -168,7 +168,9 @@ class NetVLADDescriptor(Descriptor):
             self._load_trained(trained)
 
     def _load_trained(self, trained: TrainedLayer) -> None:
-        """A layer trained by ``python -m lcdzoo.train`` on this backbone (the PCA is fitted as usual)."""
+        """A layer trained by ``python -m lcdzoo.train`` on this backbone, with the PCA-whitening trained
+        with it when the checkpoint has one (``descriptor.pca_dim=0`` keeps the raw VLAD); without one,
+        the PCA is fitted on the training split as usual."""
         where = f"descriptor.checkpoint='{trained.path}'"
         if trained.backbone != "efficientnet_lite0" or trained.layer != self.layer:
             raise ConfigError(f"{where} was trained on {trained.backbone} {trained.layer}, not on "
@@ -193,6 +195,13 @@ class NetVLADDescriptor(Descriptor):
         if trained.clusters != self.config.clusters:
             log.info("netvlad: the checkpoint has %d clusters; descriptor.clusters=%d is ignored",
                      trained.clusters, self.config.clusters)
+        if trained.whiten_weight is not None and self.config.pca_dim > 0:
+            w, b = trained.whiten_weight.numpy(), trained.whiten_bias.numpy()
+            self._set_whitening(Whitening(w, b, np.zeros(0, np.float32)))
+            self.checkpoint_info["whitening"] = f"trained with the layer ({w.shape[0]} dims)"
+            if w.shape[0] != self.config.pca_dim:
+                log.info("netvlad: the checkpoint's trained projection has %d dims; descriptor.pca_dim=%d is "
+                         "ignored (descriptor.pca_dim=0 gives the raw VLAD vector)", w.shape[0], self.config.pca_dim)
 
     def _init_vgg16(self, config: NetVLADConfig) -> None:
         if config.layer not in ("", "conv5_3"):

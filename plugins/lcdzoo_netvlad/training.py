@@ -2,13 +2,18 @@
 
 The backbone stays frozen, so its L2-normalised local features of the training frames are computed
 once and cached on disk (``cache_dir("netvlad", "train", key)``); each epoch then only runs the
-NetVLAD layer, which is cheap on a CPU. The layer starts from k-means centres (as the untrained
-descriptor does) and its centres, assignment weights and biases are trained with Adam on
-``sum_n max(0, m + d(a, p)^2 - d(a, n)^2)``, where ``p`` is the anchor's best-matching positive
-(within the ground-truth radius) and ``n`` its hardest negatives (beyond 25 m), both re-mined with
-the current layer before every epoch. The checkpoint holds the layer in the ``lcdzoo-netvlad``
-layout (read by :func:`lcdzoo_netvlad.checkpoints.load_trained_layer`); a JSON record beside it
-holds the training data, config hash, loss curve and seed.
+head, which is cheap on a CPU. The head is the NetVLAD layer, started from k-means centres (as the
+untrained descriptor does), followed (with ``descriptor.pca_dim > 0`` and ``train.projection``) by
+the PCA-whitening as a linear layer, initialised from the PCA of the initial layer's vectors of the
+training frames. Both are trained together with Adam on ``sum_n max(0, m + d(a, p)^2 - d(a, n)^2)``
+over the final (projected, L2-normalised) descriptor, where ``p`` is the anchor's best-matching
+positive (within the ground-truth radius) and ``n`` its hardest negatives (beyond 25 m), both
+re-mined with the current head before every epoch. Training the projection matters: a whitening
+refitted on a layer trained without it re-weights the directions the loss shaped, and lost to the
+untrained descriptor (world_day_night, docs in the closing notes). The checkpoint holds the layer
+and the projection in the ``lcdzoo-netvlad`` layout (read by
+:func:`lcdzoo_netvlad.checkpoints.load_trained_layer`); a JSON record beside it holds the training
+data, config hash, loss curve and seed.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
+from torch import nn
 
 from lcdzoo.api import Sequence
 from lcdzoo.atomic import write_atomic, write_json_atomic, write_npy_atomic
@@ -31,6 +38,7 @@ from lcdzoo_netvlad import fitting
 from lcdzoo_netvlad.checkpoints import TRAINED_FORMAT, TRAINED_VERSION
 from lcdzoo_netvlad.config import NetVLADConfig
 from lcdzoo_netvlad.layer import NetVLAD, estimate_alpha
+from lcdzoo_netvlad.pca import fit_whitening, max_pca_dim
 
 log = logging.getLogger("lcdzoo.netvlad")
 
@@ -73,7 +81,39 @@ def init_layer(maps: np.ndarray, clusters: int, per_image: int, iters: int, alph
     return layer
 
 
-def describe_all(layer: NetVLAD, x: torch.Tensor, chunk: int = 256) -> torch.Tensor:
+class Head(nn.Module):
+    """What is trained: the NetVLAD layer, then optionally a linear projection (PCA-whitening), L2-normalised."""
+
+    def __init__(self, pool: NetVLAD, projection: nn.Linear | None = None):
+        super().__init__()
+        self.pool = pool
+        self.projection = projection
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        v = self.pool(x)
+        return v if self.projection is None else F.normalize(self.projection(v), p=2, dim=1)
+
+
+def init_projection(pool: NetVLAD, x: torch.Tensor, pca_dim: int, whiten: bool) -> tuple[nn.Linear, dict[str, Any]]:
+    """A linear layer that is the PCA(-whitening) of ``pool``'s vectors of the training maps ``x``."""
+    vlad = describe_all(pool, x).cpu().numpy()
+    dim = min(pca_dim, max_pca_dim(*vlad.shape))
+    if dim < 1:
+        raise DatasetError(f"the projection needs at least 2 training frames, got {len(vlad)}; "
+                           "set descriptor.pca_dim=0 or train.projection=false")
+    w = fit_whitening(vlad, dim, whiten=whiten)
+    linear = nn.Linear(vlad.shape[1], w.dim)
+    with torch.no_grad():
+        linear.weight.copy_(torch.from_numpy(w.weight))
+        linear.bias.copy_(torch.from_numpy(w.bias))
+    if w.dim < pca_dim:
+        log.info("netvlad train: projection of %d dims (descriptor.pca_dim=%d; %d training frames)",
+                 w.dim, pca_dim, len(vlad))
+    return linear.to(x.device), {"dim": w.dim, "requested": pca_dim, "whiten": whiten, "init": "pca",
+                                 "fitted_on_frames": int(len(vlad))}
+
+
+def describe_all(layer: nn.Module, x: torch.Tensor, chunk: int = 256) -> torch.Tensor:
     """Unit descriptors of every ``(n, C, P)`` map, without gradients."""
     with torch.no_grad():
         return torch.cat([layer(x[i : i + chunk]) for i in range(0, len(x), chunk)])
@@ -100,7 +140,7 @@ def triplet_loss(d: torch.Tensor, a: torch.Tensor, p: torch.Tensor, n: torch.Ten
     return hinge.sum() / valid.sum().clamp(min=1)
 
 
-def evaluate(layer: NetVLAD, x: torch.Tensor, mining: PoseMining, anchors: np.ndarray, k: int,
+def evaluate(layer: nn.Module, x: torch.Tensor, mining: PoseMining, anchors: np.ndarray, k: int,
              margin: float) -> tuple[float, float, tuple[torch.Tensor, ...]]:
     """(mined triplet loss over all anchors, Recall@1 of the anchors among their labelled frames,
     the mined (positive, negatives, valid) the next epoch trains on)."""
@@ -152,10 +192,19 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
     alpha = layer.alpha
     timings["kmeans_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    layer = layer.to(device).train()
     x = torch.from_numpy(np.asarray(maps, np.float32)).transpose(1, 2).contiguous().to(device)  # (n, C, P)
-    optimiser = torch.optim.Adam(layer.parameters(), lr=tc.lr)
-    loss, recall, (p_all, n_all, v_all) = evaluate(layer, x, mining, anchors, tc.negatives, tc.margin)
+    layer = layer.to(device)
+    projection, projection_info = None, None
+    if tc.projection and config.pca_dim > 0:
+        projection, projection_info = init_projection(layer, x, config.pca_dim, config.whiten)
+    head = Head(layer, projection).train()
+    timings["projection_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    groups = [{"params": list(layer.parameters()), "lr": tc.lr}]
+    if projection is not None:
+        groups.append({"params": list(projection.parameters()), "lr": tc.projection_lr or tc.lr})
+    optimiser = torch.optim.Adam(groups)
+    loss, recall, (p_all, n_all, v_all) = evaluate(head, x, mining, anchors, tc.negatives, tc.margin)
     curve, recalls, steps = [loss], [recall], []
     log.info("netvlad train: epoch 0 loss %.4f recall@1 %.3f", loss, recall)
     for epoch in range(1, tc.epochs + 1):
@@ -166,7 +215,7 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
             rows_t = torch.from_numpy(rows).to(device)
             p, n, valid = p_all[rows_t], n_all[rows_t], v_all[rows_t]
             frames, inverse = torch.unique(torch.cat([a_idx, p, n.flatten()]), return_inverse=True)
-            d = layer(x[frames])
+            d = head(x[frames])
             b = len(rows)
             a_l, p_l, n_l = inverse[:b], inverse[b : 2 * b], inverse[2 * b :].reshape(n.shape)
             batch_loss = triplet_loss(d, a_l, p_l, n_l, valid, tc.margin)
@@ -174,12 +223,12 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
             batch_loss.backward()
             optimiser.step()
             steps.append(float(batch_loss.detach()))
-        loss, recall, (p_all, n_all, v_all) = evaluate(layer, x, mining, anchors, tc.negatives, tc.margin)
+        loss, recall, (p_all, n_all, v_all) = evaluate(head, x, mining, anchors, tc.negatives, tc.margin)
         curve.append(loss)
         recalls.append(recall)
         log.info("netvlad train: epoch %d loss %.4f recall@1 %.3f", epoch, loss, recall)
     timings["train_s"] = time.perf_counter() - t0
-    layer = layer.cpu().eval()
+    head = head.cpu().eval()
     record = {
         "format": TRAINED_FORMAT,
         "version": TRAINED_VERSION,
@@ -191,6 +240,7 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
         "clusters": layer.clusters,
         "channels": layer.dim,
         "alpha_init": alpha,
+        "projection": projection_info,
         "long_side": config.long_side,
         "size": list(config.size),
         "training": {
@@ -212,15 +262,24 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
         **{k: round(v, 3) for k, v in timings.items()},
         "total_s": round(time.perf_counter() - started, 3),
     }
-    save(out, layer, record)
+    save(out, head, record)
     return record
 
 
-def save(out: Path, layer: NetVLAD, record: dict[str, Any]) -> None:
+def save(out: Path, head: Head, record: dict[str, Any]) -> None:
     """The checkpoint (tensors + plain metadata; ``torch.load(weights_only=True)`` reads it) and its JSON."""
     import json
 
     out.parent.mkdir(parents=True, exist_ok=True)
+    layer = head.pool
+    state = {
+        "pool.centroids": layer.centroids.detach().clone(),
+        "pool.conv.weight": layer.conv.weight.detach().reshape(layer.clusters, layer.dim).clone(),
+        "pool.conv.bias": layer.conv.bias.detach().clone(),
+    }
+    if head.projection is not None:
+        state["whiten.weight"] = head.projection.weight.detach().clone()
+        state["whiten.bias"] = head.projection.bias.detach().clone()
     payload = {
         "format": TRAINED_FORMAT,
         "version": TRAINED_VERSION,
@@ -228,11 +287,7 @@ def save(out: Path, layer: NetVLAD, record: dict[str, Any]) -> None:
         "layer": record["layer"],
         "weights": record["weights"],
         "alpha": float(record["alpha_init"]),
-        "state_dict": {
-            "pool.centroids": layer.centroids.detach().clone(),
-            "pool.conv.weight": layer.conv.weight.detach().reshape(layer.clusters, layer.dim).clone(),
-            "pool.conv.bias": layer.conv.bias.detach().clone(),
-        },
+        "state_dict": state,
         "record": json.dumps({k: v for k, v in record.items() if k not in ("step_losses", "config")}, default=str),
     }
     write_atomic(out, lambda tmp: torch.save(payload, tmp))
