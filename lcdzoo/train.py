@@ -38,7 +38,9 @@ class TrainConfig:
     max_angle: float = 0.3  # positives: radians
     exclusion: int = 10  # positives are more than this many (used) frames apart
     negative_dist: float = 25.0  # negatives: metres
-    projection: bool = True  # train the PCA-whitening (descriptor.pca_dim, .whiten) with the layer, from PCA
+    # also train the PCA-whitening (descriptor.pca_dim, .whiten) as a linear layer initialised from PCA and keep
+    # it in the checkpoint; false (default, measured better): the descriptor refits it on the trained layer
+    projection: bool = False
     projection_lr: float = 0.0  # Adam learning rate of the projection; 0: train.lr
     device: str = "auto"  # auto (CUDA when available), cpu, cuda
     threads: int = 0  # CPU threads for torch, BLAS and Faiss together (0: every core)

@@ -179,6 +179,9 @@ def test_train_dataset_is_another_dataset_made_on_first_use(tmp_path, monkeypatc
     assert training is seq.training_split() and len(training) == 12
     assert training.name.startswith("town at 64x32 (world/tiny/sequence-seed0") and training.load(0).shape == (32, 64, 3)
     assert training.poses.shape == (12, 4, 4) and training.info()["train_dataset"]["name"] == "world"
+    strided = _dataset("traverses", folders=[str(a), str(b)], train_dataset=world, train_stride=5).training_split()
+    assert len(strided) == 3 and np.array_equal(strided.load(1), training.load(5))  # frames 0, 5, 10
+    assert np.array_equal(strided.poses[2], training.poses[10])
     with pytest.raises(DatasetError, match="not both"):
         _dataset("traverses", folders=[str(a), str(b)], train_folders=[str(a)], train_dataset=world)
     with pytest.raises(DatasetError, match="needs the name"):

@@ -57,10 +57,11 @@ def _config(**kw):
     return NetVLADConfig(**values)
 
 
-def _train(tmp_path: Path, name: str, **kw) -> dict:
+def _train(tmp_path: Path, name: str, projection: bool = False, **kw) -> dict:
     from lcdzoo_netvlad.training import train
 
-    tc = TrainConfig(epochs=4, lr=0.01, margin=0.5, batch=8, negatives=3, exclusion=0, device="cpu", seed=3)
+    tc = TrainConfig(epochs=4, lr=0.01, margin=0.5, batch=8, negatives=3, exclusion=0, device="cpu", seed=3,
+                     projection=projection)
     return train(_config(**kw), TwoTraverses(), tc, out=tmp_path / f"{name}.pt", provenance={"dataset": "synthetic"})
 
 
@@ -84,6 +85,8 @@ def test_train_loss_falls_checkpoint_loads_and_is_deterministic(tmp_path, monkey
     images = [TwoTraverses().load(i) for i in (0, 5, 20)]
     trained = NetVLADDescriptor(_config(checkpoint=str(tmp_path / "a.pt")))
     assert not trained.needs_fit and trained.info()["checkpoint"]["trained_on"] == "synthetic/day+dusk"
+    assert "whiten.weight" not in a  # by default only the layer: the descriptor refits its PCA on it
+    assert NetVLADDescriptor(_config(checkpoint=str(tmp_path / "a.pt"), pca_dim=8)).needs_fit
     untrained = NetVLADDescriptor(_config())
     untrained.fit(TwoTraverses())
     after, before = trained.encode(images), untrained.encode(images)
@@ -100,7 +103,7 @@ def test_projection_trained_with_the_layer_is_what_the_checkpoint_reproduces(tmp
     from lcdzoo_netvlad.pca import fit_whitening
     from lcdzoo_netvlad.training import Head, describe_all, feature_maps, init_layer
 
-    record = _train(tmp_path, "p", pca_dim=6)
+    record = _train(tmp_path, "p", projection=True, pca_dim=6)
     assert record["projection"]["dim"] == 6 and record["projection"]["init"] == "pca"
     assert record["loss_curve"][-1] < record["loss_curve"][0]
     state = torch.load(tmp_path / "p.pt", weights_only=True)["state_dict"]

@@ -20,36 +20,41 @@ from lcdzoo_datasets.images import training_from_folders
 
 
 class NamedSplit(Sequence):
-    """Another dataset's frames as a training split, named ``label (its own name)``."""
+    """Every ``stride``-th frame of another dataset as a training split, named ``label (its own name)``."""
 
-    def __init__(self, inner: Sequence, label: str, values: dict[str, Any]):
+    def __init__(self, inner: Sequence, label: str, values: dict[str, Any], stride: int = 1):
         self.inner = inner
         self.name = f"{label} ({inner.name})" if label else inner.name
         self.values = values
+        self.stride = stride
+        self.frames = np.arange(0, len(inner), stride)
 
     def __len__(self) -> int:
-        return len(self.inner)
+        return len(self.frames)
 
     def load(self, index: int) -> np.ndarray:
-        return self.inner.load(index)
+        return self.inner.load(int(self.frames[index]))
 
     def frame_label(self, index: int) -> str:
-        return self.inner.frame_label(index)
+        return self.inner.frame_label(int(self.frames[index]))
 
     @property
     def poses(self) -> np.ndarray | None:
-        return self.inner.poses
+        poses = self.inner.poses
+        return None if poses is None else np.asarray(poses)[self.frames]
 
     @property
     def timestamps(self) -> np.ndarray | None:
-        return self.inner.timestamps
+        times = self.inner.timestamps
+        return None if times is None else np.asarray(times)[self.frames]
 
     def info(self) -> dict[str, Any]:
-        return {"train_dataset": self.values, **self.inner.info()}
+        return {"train_dataset": self.values, "stride": self.stride, **self.inner.info()}
 
 
-def from_dataset(values: Mapping[str, Any]) -> Sequence:
-    """The frames of the dataset ``values`` describes (``name`` + its fields), checked like any dataset node."""
+def from_dataset(values: Mapping[str, Any], stride: int = 1) -> Sequence:
+    """Every ``stride``-th frame of the dataset ``values`` describes (``name`` + its fields), checked like any
+    dataset node."""
     from lcdzoo.registry import build_registry
 
     values = dict(values)
@@ -63,7 +68,7 @@ def from_dataset(values: Mapping[str, Any]) -> Sequence:
     inner = spec.create({k: v for k, v in values.items() if k != "name"})
     if len(inner) == 0:
         raise DatasetError(f"dataset.train_dataset ({name}) has no frames")
-    return NamedSplit(inner, str(values.get("label") or ""), values)
+    return NamedSplit(inner, str(values.get("label") or ""), values, stride)
 
 
 def training_split(folders: list[str], stride: int, grey: bool,
@@ -74,10 +79,9 @@ def training_split(folders: list[str], stride: int, grey: bool,
             "give the training split as dataset.train_folders or as dataset.train_dataset, not both "
             f"(train_folders={list(folders)}, train_dataset.name={dict(dataset).get('name')})"
         )
+    if stride < 1:
+        raise DatasetError(f"dataset.train_stride must be >= 1, got {stride}")
     if dataset:
         values = dict(dataset)
-        if stride != 1:
-            raise DatasetError(f"dataset.train_stride={stride} applies to train_folders; "
-                               "choose the frames of train_dataset with its own fields (e.g. n_frames)")
-        return lambda: from_dataset(values)
+        return lambda: from_dataset(values, stride)
     return training_from_folders(list(folders), stride, grey)

@@ -2,16 +2,19 @@
 
 The backbone stays frozen, so its L2-normalised local features of the training frames are computed
 once and cached on disk (``cache_dir("netvlad", "train", key)``); each epoch then only runs the
-head, which is cheap on a CPU. The head is the NetVLAD layer, started from k-means centres (as the
-untrained descriptor does), followed (with ``descriptor.pca_dim > 0`` and ``train.projection``) by
-the PCA-whitening as a linear layer, initialised from the PCA of the initial layer's vectors of the
-training frames. Both are trained together with Adam on ``sum_n max(0, m + d(a, p)^2 - d(a, n)^2)``
-over the final (projected, L2-normalised) descriptor, where ``p`` is the anchor's best-matching
+head, which is cheap on a CPU. The head is the NetVLAD layer, started from k-means centres as the
+untrained descriptor fits them (same frames, sampling and seed when ``train.max_frames`` equals
+``descriptor.fit_images`` and ``train.seed`` ``descriptor.seed``; the maps are float16 here), and its centres, assignment weights and biases are trained with
+Adam on ``sum_n max(0, m + d(a, p)^2 - d(a, n)^2)``, where ``p`` is the anchor's best-matching
 positive (within the ground-truth radius) and ``n`` its hardest negatives (beyond 25 m), both
-re-mined with the current head before every epoch. Training the projection matters: a whitening
-refitted on a layer trained without it re-weights the directions the loss shaped, and lost to the
-untrained descriptor (world_day_night, docs in the closing notes). The checkpoint holds the layer
-and the projection in the ``lcdzoo-netvlad`` layout (read by
+re-mined with the current head before every epoch. The descriptor then refits its PCA-whitening on
+the trained layer's vectors of the training split. With ``train.projection=true`` the whitening is
+also a linear layer of the head, initialised from the PCA of the initial layer's vectors, trained
+with it and kept in the checkpoint; on world_day_night that overfits (a whitening to n - 1
+dimensions makes the n training frames equidistant, and the head then separates them perfectly)
+and loses to the refitted whitening, so it is not the default (measurements: README, Training).
+The checkpoint holds the layer (and
+the trained projection) in the ``lcdzoo-netvlad`` layout (read by
 :func:`lcdzoo_netvlad.checkpoints.load_trained_layer`); a JSON record beside it holds the training
 data, config hash, loss curve and seed.
 """
