@@ -162,7 +162,9 @@ def test_nordland_preset_layout():
     assert len(seq) == 2 * (3576 - 17)
     assert seq.files[0].name == "images-00180.png" and "summer" in str(seq.files[0])
     assert "winter" in str(seq.files[3559])
-    assert len(seq.training_split()) == 400  # Gardens Point, never the evaluated frames
+    train = cfg.dataset.train_dataset  # fitted on a generated town like Nordland's frames, never on the evaluated ones
+    assert train.name == "world" and (train.width, train.height) == (64, 32) and not train.colour
+    assert list(train.traverses) == ["day", "winter"] and not cfg.dataset.train_folders
 
 
 def test_train_dataset_is_another_dataset_made_on_first_use(tmp_path, monkeypatch):

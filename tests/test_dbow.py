@@ -423,11 +423,11 @@ def test_command_line_on_gardens_point(tmp_path):
     from tests.helpers import REPO
 
     need_shared("gardens_point", "day_left")
-    need_shared("nordland", "summer")  # Gardens Point's training split
     out = tmp_path / "run"
     env = {**os.environ, "LCDZOO_CACHE": str(tmp_path / "cache")}
     args = ["descriptor=dbow", "index=inverted_file", "dataset=gardens_point", "descriptor.n_features=500",
             "descriptor.k=8", "descriptor.depth=4", "descriptor.max_training_images=200", "eval.progress=false",
+            "dataset.train_dataset.n_frames=60",  # the preset's training town at 960x540, shortened
             f"hydra.run.dir={out}"]
     run = subprocess.run([sys.executable, "-m", "lcdzoo", *args], capture_output=True, text=True, timeout=600, cwd=REPO, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
@@ -436,5 +436,6 @@ def test_command_line_on_gardens_point(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["descriptor"] == "dbow" and metrics["index"] == "inverted_file" and metrics["n_frames"] == 400
     assert metrics["descriptor_info"]["vocabulary"]["k"] == 8
+    assert metrics["descriptor_info"]["fit_split"] == "training split (world_960x540 (world/default/sequence-seed1/mild), 60 frames)"
     # right-side frame i revisits left-side frame i (+-2): Recall@25 far above chance (~25/300)
     assert metrics["recall_at_n"]["25"] > 0.3

@@ -1,5 +1,9 @@
 # Gardens Point Walking: day_left, then day_right (200 frames each, 960x540); frame i of one side
-# shows place i of the other (+-2 frames). Fitted descriptors learn on Nordland's summer traverse.
+# shows place i of the other (+-2 frames). Fitted descriptors learn on a generated town rendered at
+# Gardens Point's 960x540 (the world's training town, seed 1, 1000 frames of a drive through every
+# street, by day): no other real traverse of the campus exists that is not evaluated, and Nordland's
+# 64x32 grey frames (the earlier choice) are another camera, resolution and scene. Measured
+# (netvlad, PCA-whitening 999): AP@1 0.140 -> 0.176, Recall@1 0.830 -> 0.920 (README, Datasets).
 defaults:
   - traverses
   - _self_
@@ -8,6 +12,12 @@ folders:
   - ${lcdzoo_data:gardens_point/day_left}
   - ${lcdzoo_data:gardens_point/day_right}
 tolerance: 2
-train_folders:
-  - ${lcdzoo_data:nordland/summer}
-train_stride: 2
+train_dataset:
+  name: world
+  label: world_960x540
+  seed: 1
+  width: 960
+  height: 540
+  route: tour
+  n_frames: 1000
+  progress: false

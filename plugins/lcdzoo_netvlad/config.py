@@ -32,7 +32,7 @@ class NetVLADConfig(PartConfig):
     layer: str = ""  # feature layer: Lite0 "blocks.N" (N=2..6; empty: blocks.4); vgg16 is conv5_3
     clusters: int = 64  # K, NetVLAD clusters (k-means centres on the training split)
     alpha: float = 0.0  # soft-assignment sharpness; 0: estimated from the training features
-    pca_dim: int = 4096  # PCA output dimension D (0: none); at most (training images - 1)
+    pca_dim: int = 1024  # PCA output dimension D (0: none); at most (training images - 1); measured: README
     whiten: bool = True  # divide PCA components by their standard deviation (PCA-whitening)
     long_side: int = 640  # resize policy, see above
     size: list[int] = field(default_factory=list)  # fixed [width, height]; overrides long_side

@@ -2,7 +2,7 @@
 
 Default: EfficientNet-Lite0 (ImageNet weights from a PyPI package, offline) features of stage
 ``blocks.4`` (112 channels, stride 16), K=64 clusters fitted by k-means on the training split,
-PCA-whitened to ``min(4096, training images - 1)`` dimensions. With ``backbone=vgg16`` and a
+PCA-whitened to ``min(1024, training images - 1)`` dimensions. With ``backbone=vgg16`` and a
 NetVLAD checkpoint (Pitts30k), the trained layer (and whitening, when the checkpoint has one) are
 used as they are: the paper's configuration.
 
