@@ -147,7 +147,7 @@ def test_pytorch_netvlad_checkpoint_round_trip(tmp_path, weights, images, wpca, 
 def test_pytorch_netvlad_without_whitening_needs_a_pca_fit(tmp_path, weights):
     path = tmp_path / "checkpoint.pth.tar"
     _save_pytorch_netvlad(path, weights)
-    assert _descriptor(path).needs_fit  # pca_dim defaults to 4096 and the file has no WPCA
+    assert _descriptor(path).needs_fit  # pca_dim defaults to 1024 and the file has no WPCA
 
 
 def test_hloc_matlab_struct_round_trip(tmp_path, weights, images):
