@@ -14,9 +14,13 @@ Two modes, and a score:
 - ``order=retrieval`` (verification, ORB-SLAM's loop closer): the retrieval order kept, the accepted
   candidates first; ``max_accepted=1`` stops at the first candidate that passes, as ORB-SLAM takes
   the first loop candidate whose geometry holds (cost: the candidates tried until then).
-- ``score`` of a candidate: ``retrieval`` (default: the descriptor's similarity is kept; geometry
-  picks and gates the frame, retrieval says how sure the loop is), ``inliers`` (the inlier count),
-  or ``ratio`` (inliers / ratio-test matches).
+- ``score`` of a candidate: ``retrieval`` (default: the incoming score is kept, the descriptor's or,
+  in a chain, the previous filter's, e.g. the sequence score after ``sequence``; geometry picks and
+  gates the frame, retrieval says how sure the loop is), ``inliers`` (the inlier count), or
+  ``ratio`` (inliers / ratio-test matches). Acceptance is always ``inliers >= min_inliers``. With
+  re-ranking and a kept score, a list's scores no longer descend, so per-query PR at K >= 5 takes
+  the best score among the K, often a wrong candidate's (Gardens Point K >= 5: 0.035 against 0.340
+  with the inlier score): K=1, the paper's Top-K, is what the default is chosen for.
 
 Why these defaults, measured on Gardens Point with netvlad (``benchmarks/sweep_geometric.py`` over
 one netvlad run, 299 queries, 200 with a loop; per-query max recall at 100 % precision at K=1, the
