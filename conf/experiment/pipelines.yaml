@@ -3,7 +3,7 @@
 # where it makes sense; Hydra sweeps a cross product, so one sweep per dataset:
 #   python -m lcdzoo -m +experiment=pipelines dataset=nordland +method=thumbnail_seqslam,netvlad_seqslam
 #   python -m lcdzoo -m +experiment=pipelines dataset=gardens_point +method=netvlad_seqslam,netvlad_geometric,netvlad_seqslam_geometric,dbow_orbslam
-#   python -m lcdzoo -m +experiment=pipelines dataset=world +method=dbow_orbslam,netvlad_geometric
+#   python -m lcdzoo -m +experiment=pipelines dataset=world +method=dbow_orbslam
 #   python -m lcdzoo.leaderboard publish outputs/pipelines
 # Folders are named by the method (its filters are in the run name: dataset__descriptor__index__filters).
 defaults:
