@@ -70,9 +70,20 @@ def test_the_pipelines_experiment_composes_with_each_listed_pair():
 
     text = (CONF_DIR / "experiment" / "pipelines.yaml").read_text()
     commands = re.findall(r"python -m lcdzoo -m \+experiment=pipelines (dataset=\S+) (\+method=\S+)", text)
-    assert len(commands) == 3
+    assert len(commands) == 4
     for dataset, methods in commands:
         check_overrides(["+experiment=pipelines", dataset, methods], REGISTRY)
         for method in methods.partition("=")[2].split(","):
             assert method in PIPELINES, method
             compose(["+experiment=pipelines", dataset, f"+method={method}"], registry=REGISTRY)
+
+
+def test_make_runs_runs_every_pipelines_sweep():
+    """leaderboard/make_runs.sh runs the same pipeline sweeps that conf/experiment/pipelines.yaml lists."""
+    import re
+
+    from lcdzoo.config import REPO_ROOT
+
+    listed = re.findall(r"-m \+experiment=pipelines (dataset=\S+ \+method=\S+)", (CONF_DIR / "experiment" / "pipelines.yaml").read_text())
+    script = re.findall(r"-m \+experiment=pipelines (dataset=\S+ \+method=\S+)", (REPO_ROOT / "leaderboard" / "make_runs.sh").read_text())
+    assert listed and listed == script

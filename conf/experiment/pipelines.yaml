@@ -4,7 +4,8 @@
 #   python -m lcdzoo -m +experiment=pipelines dataset=nordland +method=thumbnail_seqslam,netvlad_seqslam
 #   python -m lcdzoo -m +experiment=pipelines dataset=gardens_point +method=netvlad_seqslam,netvlad_geometric,netvlad_seqslam_geometric,dbow_orbslam
 #   python -m lcdzoo -m +experiment=pipelines dataset=world +method=dbow_orbslam
-#   python -m lcdzoo.leaderboard publish outputs/pipelines
+#   python -m lcdzoo -m +experiment=pipelines dataset=world_day_night +method=thumbnail_seqslam,netvlad_seqslam,dbow_orbslam
+#   python -m lcdzoo.leaderboard publish outputs/pipelines   (leaderboard/make_runs.sh runs all four)
 # Folders are named by the method (its filters are in the run name: dataset__descriptor__index__filters).
 defaults:
   - override /hydra/launcher: joblib
