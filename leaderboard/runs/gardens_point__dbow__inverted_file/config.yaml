@@ -31,9 +31,17 @@ dataset:
   tolerance: 2
   drop_first: 0
   grey: false
-  train_folders:
-  - /work/shared/datasets/nordland/summer
-  train_stride: 2
+  train_folders: []
+  train_stride: 1
+  train_dataset:
+    name: world
+    label: world_960x540
+    seed: 1
+    width: 960
+    height: 540
+    route: tour
+    n_frames: 1000
+    progress: false
 eval:
   top_k:
   - 1

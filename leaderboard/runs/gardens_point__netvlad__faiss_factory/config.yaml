@@ -5,7 +5,7 @@ descriptor:
   layer: ''
   clusters: 64
   alpha: 0.0
-  pca_dim: 4096
+  pca_dim: 1024
   whiten: true
   long_side: 640
   size: []
@@ -23,9 +23,9 @@ descriptor:
   kmeans_iters: 25
 index:
   name: faiss_factory
-  factory: IVF256,Flat
+  factory: IVF{nlist},SQ8,RFlat
   metric: ip
-  nprobe: 16
+  nprobe: 32
   efSearch: 64
   efConstruction: 40
   nlist: 0
@@ -37,7 +37,7 @@ index:
   prefix_size: 1000
   seed: 0
   device: cpu
-  k_factor: 1.0
+  k_factor: 8.0
 dataset:
   name: traverses
   label: gardens_point
@@ -47,9 +47,17 @@ dataset:
   tolerance: 2
   drop_first: 0
   grey: false
-  train_folders:
-  - /work/shared/datasets/nordland/summer
-  train_stride: 2
+  train_folders: []
+  train_stride: 1
+  train_dataset:
+    name: world
+    label: world_960x540
+    seed: 1
+    width: 960
+    height: 540
+    route: tour
+    n_frames: 1000
+    progress: false
 eval:
   top_k:
   - 1

@@ -31,10 +31,20 @@ dataset:
   tolerance: 1
   drop_first: 17
   grey: false
-  train_folders:
-  - /work/shared/datasets/gardens_point/day_left
-  - /work/shared/datasets/gardens_point/day_right
+  train_folders: []
   train_stride: 1
+  train_dataset:
+    name: world
+    label: world_64x32_grey_day_winter
+    seed: 1
+    width: 64
+    height: 32
+    colour: false
+    route: tour
+    traverses:
+    - day
+    - winter
+    progress: false
 eval:
   top_k:
   - 1

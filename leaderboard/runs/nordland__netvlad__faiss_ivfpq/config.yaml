@@ -5,7 +5,7 @@ descriptor:
   layer: ''
   clusters: 64
   alpha: 0.0
-  pca_dim: 4096
+  pca_dim: 1024
   whiten: true
   long_side: 128
   size: []
@@ -25,7 +25,7 @@ index:
   name: faiss_ivfpq
   factory: PCAR{dout},IVF{nlist},PQ{m},RFlat
   metric: ip
-  nprobe: 16
+  nprobe: 32
   efSearch: 64
   efConstruction: 40
   nlist: 0
@@ -37,7 +37,7 @@ index:
   prefix_size: 1000
   seed: 0
   device: cpu
-  k_factor: 8.0
+  k_factor: 64.0
 dataset:
   name: traverses
   label: nordland
@@ -47,10 +47,20 @@ dataset:
   tolerance: 1
   drop_first: 17
   grey: false
-  train_folders:
-  - /work/shared/datasets/gardens_point/day_left
-  - /work/shared/datasets/gardens_point/day_right
+  train_folders: []
   train_stride: 1
+  train_dataset:
+    name: world
+    label: world_64x32_grey_day_winter
+    seed: 1
+    width: 64
+    height: 32
+    colour: false
+    route: tour
+    traverses:
+    - day
+    - winter
+    progress: false
 eval:
   top_k:
   - 1

@@ -5,7 +5,7 @@ descriptor:
   layer: ''
   clusters: 64
   alpha: 0.0
-  pca_dim: 4096
+  pca_dim: 1024
   whiten: true
   long_side: 640
   size: []
@@ -26,7 +26,7 @@ index:
   factory: HNSW{M}
   metric: ip
   nprobe: 16
-  efSearch: 64
+  efSearch: 96
   efConstruction: 40
   nlist: 0
   M: 32

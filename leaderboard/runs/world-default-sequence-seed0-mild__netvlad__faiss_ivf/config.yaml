@@ -5,7 +5,7 @@ descriptor:
   layer: ''
   clusters: 64
   alpha: 0.0
-  pca_dim: 4096
+  pca_dim: 1024
   whiten: true
   long_side: 640
   size: []
@@ -25,7 +25,7 @@ index:
   name: faiss_ivf
   factory: IVF{nlist},Flat
   metric: ip
-  nprobe: 16
+  nprobe: 32
   efSearch: 64
   efConstruction: 40
   nlist: 0

@@ -5,7 +5,7 @@ descriptor:
   layer: ''
   clusters: 64
   alpha: 0.0
-  pca_dim: 4096
+  pca_dim: 1024
   whiten: true
   long_side: 640
   size: []

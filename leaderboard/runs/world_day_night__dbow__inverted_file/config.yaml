@@ -15,6 +15,7 @@ descriptor:
   max_training_images: 500
   direct_index_level: 2
   vocabulary: ''
+  vocabulary_format: auto
 index:
   name: inverted_file
   scoring: l1
@@ -40,7 +41,7 @@ dataset:
   - day
   - night
   route: tour
-  progress: false
+  progress: true
 eval:
   top_k:
   - 1
@@ -53,10 +54,38 @@ eval:
   keyframe_stride: 1
   mode: stream
   warmup_frames: 5
-  threads: 0
+  threads: 1
   batch_size: 16
   max_frames: 0
   fit_on: training
   progress: false
-filter:
-  name: none
+  pgo: false
+  store: true
+filter: {}
+executor:
+  name: local
+pgo:
+  kernel: dcs
+  kernel_param: 0.0
+  optimizer: lm
+  threshold: null
+  false_fraction: 0.0
+  alignment: se3
+  odometry: ''
+  odometry_format: tum
+  seed: 0
+  write: true
+  loop_sigma_t: 0.05
+  loop_sigma_r_deg: 0.5
+  false_loop_model: same_place
+  max_iterations: 200
+  drift:
+    seed: 0
+    trans_frac: 0.01
+    trans_floor: 0.002
+    yaw_deg_per_m: 0.1
+    rot_floor_deg: 0.005
+    rollpitch_ratio: 0.2
+    yaw_bias_deg_per_m: 0.0
+    up_axis: auto
+overwrite: false

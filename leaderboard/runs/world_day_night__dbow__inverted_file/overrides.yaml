@@ -1,5 +1,3 @@
-- "descriptor=dbow"
-- "index=inverted_file"
 - "dataset=world_day_night"
-- "dataset.progress=false"
-- "eval.progress=false"
+- "+method=dbow"
+- "+experiment=appearance"

@@ -1,5 +1,3 @@
-- "descriptor=netvlad"
-- "index=faiss_flat"
 - "dataset=world_day_night"
-- "dataset.progress=false"
-- "eval.progress=false"
+- "+method=netvlad_flat"
+- "+experiment=appearance"

@@ -1,5 +1,3 @@
-- "descriptor=thumbnail"
-- "index=faiss_flat"
 - "dataset=world_seasons"
-- "dataset.progress=false"
-- "eval.progress=false"
+- "+method=thumbnail_flat"
+- "+experiment=appearance"

@@ -1,0 +1,3 @@
+- "+experiment=pipelines"
+- "dataset=gardens_point"
+- "+method=dbow_orbslam"

@@ -1,0 +1,115 @@
+descriptor:
+  name: netvlad
+  backbone: efficientnet_lite0
+  checkpoint: ''
+  layer: ''
+  clusters: 64
+  alpha: 0.0
+  pca_dim: 1024
+  whiten: true
+  long_side: 640
+  size: []
+  batch_size: 8
+  device: auto
+  runtime: auto
+  dtype: float32
+  precision: ''
+  threads: 0
+  channels_last: true
+  compile: false
+  seed: 0
+  fit_images: 1000
+  features_per_image: 100
+  kmeans_iters: 25
+index:
+  name: faiss_flat
+  metric: ip
+  kernel: faiss
+  batch_block: 8388608
+  precision: auto
+  bf16_from: 4194304
+dataset:
+  name: traverses
+  label: gardens_point
+  folders:
+  - /work/shared/datasets/gardens_point/day_left
+  - /work/shared/datasets/gardens_point/day_right
+  tolerance: 2
+  drop_first: 0
+  grey: false
+  train_folders: []
+  train_stride: 1
+  train_dataset:
+    name: world
+    label: world_960x540
+    seed: 1
+    width: 960
+    height: 540
+    route: tour
+    n_frames: 1000
+    progress: false
+eval:
+  top_k:
+  - 1
+  - 5
+  - 10
+  - 25
+  exclusion: 100
+  max_dist: 1.5
+  max_angle: 0.3
+  keyframe_stride: 1
+  mode: stream
+  warmup_frames: 5
+  threads: 1
+  batch_size: 16
+  max_frames: 0
+  fit_on: training
+  progress: false
+  pgo: false
+  store: true
+filter:
+  geometric:
+    name: geometric
+    features: orb
+    n_features: 2000
+    min_side: 240
+    ratio: 0.8
+    model: fundamental
+    threshold: 2.0
+    confidence: 0.999
+    max_iters: 2000
+    focal: 0.0
+    min_inliers: 20
+    order: inliers
+    score: retrieval
+    max_candidates: 10
+    max_accepted: 0
+    cache_frames: 5000
+    seed: 0
+executor:
+  name: local
+pgo:
+  kernel: dcs
+  kernel_param: 0.0
+  optimizer: lm
+  threshold: null
+  false_fraction: 0.0
+  alignment: se3
+  odometry: ''
+  odometry_format: tum
+  seed: 0
+  write: true
+  loop_sigma_t: 0.05
+  loop_sigma_r_deg: 0.5
+  false_loop_model: same_place
+  max_iterations: 200
+  drift:
+    seed: 0
+    trans_frac: 0.01
+    trans_floor: 0.002
+    yaw_deg_per_m: 0.1
+    rot_floor_deg: 0.005
+    rollpitch_ratio: 0.2
+    yaw_bias_deg_per_m: 0.0
+    up_axis: auto
+overwrite: false

@@ -1,0 +1,3 @@
+- "+experiment=pipelines"
+- "dataset=nordland"
+- "+method=netvlad_seqslam"

@@ -1,0 +1,3 @@
+- "+experiment=pipelines"
+- "dataset=nordland"
+- "+method=thumbnail_seqslam"

@@ -1,0 +1,3 @@
+- "+experiment=pipelines"
+- "dataset=world"
+- "+method=dbow_orbslam"

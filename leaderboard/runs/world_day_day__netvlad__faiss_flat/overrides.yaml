@@ -1,0 +1,3 @@
+- "dataset=world_day_day"
+- "+method=netvlad_flat"
+- "+experiment=appearance"

@@ -1,0 +1,3 @@
+- "+experiment=pipelines"
+- "dataset=world_day_night"
+- "+method=dbow_orbslam"

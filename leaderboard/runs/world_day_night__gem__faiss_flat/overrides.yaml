@@ -1,0 +1,3 @@
+- "dataset=world_day_night"
+- "+method=gem_flat"
+- "+experiment=appearance"

@@ -1,0 +1,3 @@
+- "dataset=world_seasons"
+- "+method=gem_flat"
+- "+experiment=appearance"

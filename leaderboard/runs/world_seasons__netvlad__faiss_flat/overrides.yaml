@@ -1,0 +1,3 @@
+- "dataset=world_seasons"
+- "+method=netvlad_flat"
+- "+experiment=appearance"
