@@ -135,7 +135,8 @@ def encode_keyframes(keyframes: np.ndarray, kind: str, load: Any, encode: Any, b
     if missing and warm_up is not None:
         warm_up()
     made = executor.encode({c: keyframes[rows(c)] for c in missing}, batch) if missing and executor is not None else {}
-    for c in missing:
+
+    def make(c: int) -> None:
         if c in made:
             chunk = made[c]
         else:
@@ -146,6 +147,31 @@ def encode_keyframes(keyframes: np.ndarray, kind: str, load: Any, encode: Any, b
             store.save(c, chunk)
         if progress is not None:
             progress.update(len(rows(c)))
+
+    pending = list(missing)
+    if store is None or made:
+        for c in missing:
+            make(c)
+        pending = []
+    while store is not None and pending:  # claim a chunk no other process is encoding; else wait for one
+        for wait in (False, True):
+            took = None
+            for c in pending:
+                with store.claim(c, wait) as mine:
+                    if not mine:
+                        continue
+                    chunk = store.load(c)  # another run may have written it meanwhile
+                    if chunk is None:
+                        make(c)
+                    else:
+                        chunks[c], reused[rows(c)] = chunk, True
+                        if progress is not None:
+                            progress.update(len(rows(c)))
+                    took = c
+                    break
+            if took is not None:
+                pending.remove(took)
+                break
     if not n_chunks:
         return Encoded(None, np.zeros(0), np.zeros(0), reused, store)
     ordered = [chunks[c] for c in range(n_chunks)]

@@ -7,6 +7,10 @@ indexes and filters encodes once, and a killed run resumes from its last complet
 holds the vectors (dense rows or a CSR matrix) and the per-frame decode and encode times measured
 when it was made, so a run that reuses it still reports real encoding costs (marked as reused).
 Every chunk's SHA-256 is checked on load; a bad chunk is re-encoded with a warning, never used.
+Runs that need the same chunk at the same time (two jobs of a sweep) share the work: a process
+encodes a chunk only while it holds that chunk's lock (:meth:`DescriptorStore.claim`, ``fcntl``,
+released by the kernel when the process dies, SIGKILL included), and the others take other chunks
+or wait and read it.
 
 ``python -m lcdzoo.store size`` reports what the store holds; ``python -m lcdzoo.store prune``
 removes entries (all, or those not used for some days).
@@ -14,6 +18,8 @@ removes entries (all, or those not used for some days).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import io
 import json
@@ -21,6 +27,7 @@ import os
 import shutil
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,6 +84,22 @@ class DescriptorStore:
 
     def _path(self, c: int) -> Path:
         return self.folder / f"chunk-{c:06d}.npz"
+
+    @contextlib.contextmanager
+    def claim(self, c: int, wait: bool) -> Iterator[bool]:
+        """Hold chunk ``c``'s lock while encoding it (yields False when another process holds it and
+        ``wait`` is false). The lock dies with its process, so a killed encoder never blocks a rerun."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / f"chunk-{c:06d}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            except BlockingIOError:
+                yield False
+                return
+            yield True
+        finally:
+            os.close(fd)  # closing releases the lock
 
     def load(self, c: int) -> Chunk | None:
         """Chunk ``c`` if it was written whole and its digest matches; a damaged one is removed (warning)."""

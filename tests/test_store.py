@@ -134,3 +134,43 @@ def test_sweep_folders_name_the_filters():
     cfg = compose(["filter=[sequence,geometric]"])
     assert filter_suffix(cfg.filter) == "_sequence+geometric"
     assert filter_suffix(compose(["filter=seqslam"]).filter) == "_seqslam"
+
+
+def _encode_in_child(root, log_path, out_path):
+    """A sweep job: encode 48 keyframes into the shared store, logging every frame it encodes itself."""
+    import time
+
+    import numpy as np
+
+    from lcdzoo.encoding import encode_keyframes
+
+    def encode(images, frames):
+        time.sleep(0.02 * len(images))
+        with open(log_path, "a") as log:
+            log.writelines(f"{int(im[0, 0])}\n" for im in images)
+        return np.stack([np.full(4, float(im[0, 0]), np.float32) for im in images])
+
+    shared = store.DescriptorStore("k", "dense", 48, chunk=8, root=root)
+    done = encode_keyframes(np.arange(48), "dense", lambda f: np.full((2, 2), f, np.uint8), encode, 4, shared)
+    np.save(out_path, done.vectors)
+    os._exit(0)
+
+
+def test_two_runs_encoding_the_same_keyframes_at_once_encode_each_chunk_once(tmp_path):
+    """Two jobs of a sweep over one (descriptor, dataset) share the chunks instead of both encoding them."""
+    import numpy as np
+
+    ctx = multiprocessing.get_context("fork")
+    jobs = [ctx.Process(target=_encode_in_child, args=(tmp_path / "store", tmp_path / f"log{i}", tmp_path / f"v{i}.npy"))
+            for i in range(2)]
+    for job in jobs:
+        job.start()
+    for job in jobs:
+        job.join(60)
+        assert job.exitcode == 0
+    encoded = [int(x) for i in range(2) if (tmp_path / f"log{i}").exists()
+               for x in (tmp_path / f"log{i}").read_text().split()]
+    assert sorted(encoded) == list(range(48))  # every frame encoded exactly once, by one of the two
+    a, b = np.load(tmp_path / "v0.npy"), np.load(tmp_path / "v1.npy")
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a[:, 0], np.arange(48))
