@@ -32,20 +32,13 @@ from typing import Any
 import numpy as np
 
 from lcdzoo.groundtruth import GroundTruth
+from lcdzoo.metrics import judge
 
 
 def _judged(queries, ids, scores, gt: GroundTruth, accepted) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validated arrays: candidate scores with -inf for empty/rejected slots, and their truth."""
-    queries = np.asarray(queries, dtype=np.int64)
-    ids = np.asarray(ids, dtype=np.int64)
-    scores = np.asarray(scores, dtype=np.float64)
-    if ids.shape != scores.shape or ids.ndim != 2 or len(queries) != ids.shape[0]:
-        raise ValueError(f"candidate arrays disagree: queries {queries.shape}, ids {ids.shape}, scores {scores.shape}")
-    valid = ids >= 0
-    if accepted is not None:
-        valid &= np.asarray(accepted, dtype=bool)
-    keys = np.where(valid, queries[:, None] * np.int64(gt.n_frames) + np.maximum(ids, 0), -1)
-    is_true = np.isin(keys, gt.keys()) & valid
+    """Validated arrays: candidate scores with -inf for empty/rejected slots, and their truth
+    (judged by :func:`lcdzoo.metrics.judge`, the rule lcdzoo's own metrics use)."""
+    queries, _, scores, valid, is_true = judge(queries, ids, scores, gt, accepted)
     return queries, np.where(valid, scores, -np.inf), is_true
 
 

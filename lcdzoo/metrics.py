@@ -95,6 +95,24 @@ def per_query_pr(best: np.ndarray, best_true: np.ndarray, n_with_loop: int) -> t
     return _curve_from_counts(thresholds, hits.astype(np.float64), (accepted - hits).astype(np.float64), n_with_loop)
 
 
+def judge(queries: Any, ids: Any, scores: Any, gt: GroundTruth, accepted: Any = None
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Checked ``(queries, ids, scores, valid, is_true)``: a slot is valid when it holds a candidate
+    (id >= 0) the filters accepted, and true when it is valid and a ground-truth pair of its query.
+    The one judging rule, shared by :func:`evaluate` and :mod:`lcdzoo.conventions`."""
+    queries = np.asarray(queries, dtype=np.int64)
+    ids = np.asarray(ids, dtype=np.int64)
+    scores = np.asarray(scores, dtype=np.float64)
+    if ids.shape != scores.shape or ids.ndim != 2 or len(queries) != ids.shape[0]:
+        raise ValueError(f"candidate arrays disagree: queries {queries.shape}, ids {ids.shape}, scores {scores.shape}")
+    valid = ids >= 0
+    if accepted is not None:
+        valid &= np.asarray(accepted, dtype=bool)
+    keys = np.where(valid, queries[:, None] * np.int64(gt.n_frames) + np.maximum(ids, 0), -1)
+    is_true = np.isin(keys, gt.keys()) & valid
+    return queries, ids, scores, valid, is_true
+
+
 def evaluate(
     queries: np.ndarray,
     ids: np.ndarray,
@@ -109,19 +127,10 @@ def evaluate(
     (frame indices, -1 for an empty slot), ``gt`` the ground truth restricted to the evaluated
     frames. Returns a JSON-ready dict (curves thinned to MAX_CURVE_POINTS).
     """
-    queries = np.asarray(queries, dtype=np.int64)
-    ids = np.asarray(ids, dtype=np.int64)
-    scores = np.asarray(scores, dtype=np.float64)
-    if ids.shape != scores.shape or ids.ndim != 2 or len(queries) != ids.shape[0]:
-        raise ValueError(f"candidate arrays disagree: queries {queries.shape}, ids {ids.shape}, scores {scores.shape}")
-    valid = ids >= 0
-    if accepted is not None:
-        valid &= np.asarray(accepted, dtype=bool)
+    queries, ids, scores, valid, is_true = judge(queries, ids, scores, gt, accepted)
     counts = gt.counts()[queries] if queries.size else np.zeros(0, np.int64)
     positives = int(counts.sum())
     n_with_loop = int(np.count_nonzero(counts))
-    keys = np.where(valid, queries[:, None] * np.int64(gt.n_frames) + np.maximum(ids, 0), -1)
-    is_true = np.isin(keys, gt.keys()) & valid
 
     result: dict[str, Any] = {
         "n_queries": int(queries.size),
