@@ -16,7 +16,7 @@ import numpy as np
 
 from lcdzoo.atomic import write_atomic, write_text_atomic
 from lcdzoo.groundtruth import GroundTruth
-from lcdzoo.record import BUDGET_MS, RunRecord, Stats, Timing
+from lcdzoo.record import BUDGET_MS, ResultError, RunRecord, Stats, Timing
 
 
 def summarize_ms(values: np.ndarray) -> Stats:
@@ -56,6 +56,21 @@ def _write_parquet(path: Path, columns: dict[str, np.ndarray]) -> None:
 
     table = pa.table({k: pa.array(v) for k, v in columns.items()})
     write_atomic(path, lambda tmp: pq.write_table(table, tmp))
+
+
+def read_table(path: Path, columns: tuple[str, ...]) -> Any:
+    """A result table (pyarrow) checked for the ``columns`` it must hold; a damaged or short file is a
+    :class:`ResultError` naming it (the one reader behind ``lcdzoo.load`` and the report)."""
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for damaged files
+        raise ResultError(f"{path}: not a readable Parquet file ({exc}); rerun the experiment.") from None
+    absent = [c for c in columns if c not in table.column_names]
+    if absent:
+        raise ResultError(f"{path}: lacks the columns {absent}; expected {list(columns)}.")
+    return table
 
 
 def candidate_columns(candidates: Any) -> dict[str, np.ndarray]:

@@ -68,16 +68,9 @@ def run(descriptor: str | None = None, index: str | None = None, dataset: str | 
 
 
 def _frame(path: Path, columns: tuple[str, ...]) -> Any:
-    import pyarrow.parquet as pq
+    from lcdzoo.results import read_table
 
-    try:
-        table = pq.read_table(path)
-    except Exception as exc:  # pyarrow raises several types for damaged files
-        raise ResultError(f"{path}: not a readable Parquet file ({exc}); rerun the experiment.") from None
-    absent = [c for c in columns if c not in table.column_names]
-    if absent:
-        raise ResultError(f"{path}: lacks the columns {absent}; expected {list(columns)}.")
-    return table.to_pandas()
+    return read_table(path, columns).to_pandas()
 
 
 TABLES = {

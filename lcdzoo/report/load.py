@@ -42,15 +42,9 @@ class RunData:
 
 
 def _parquet(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
-    import pyarrow.parquet as pq
+    from lcdzoo.results import read_table
 
-    try:
-        table = pq.read_table(path)
-    except Exception as exc:  # pyarrow raises several types for damaged files
-        raise ResultError(f"{path}: not a readable Parquet file ({exc}); rerun the experiment.") from None
-    absent = [c for c in columns if c not in table.column_names]
-    if absent:
-        raise ResultError(f"{path}: lacks the columns {absent}; expected {list(columns)}.")
+    table = read_table(path, columns)
     return {c: table.column(c).to_numpy() for c in table.column_names}
 
 
