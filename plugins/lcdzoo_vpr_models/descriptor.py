@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 import torch.nn.functional as F
+from lcdzoo_netvlad.descriptor import resolve_device  # one device policy for every torch descriptor
 from lcdzoo_netvlad.preprocess import to_rgb  # one reading of grey/RGB/RGBA frames for every CNN
 
 from lcdzoo.api import DENSE, Descriptor
@@ -32,19 +33,6 @@ from lcdzoo_vpr_models.preprocess import resize, target_size, to_batch
 from lcdzoo_vpr_models.salad import SaladFamily
 
 WEIGHTS = ("checkpoint", "random")
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> CUDA when available, else the CPU; anything else as given (checked)."""
-    if name in ("", "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise ConfigError(f"descriptor.device='{name}' is not a device; use auto, cpu, cuda or cuda:N") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"descriptor.device='{name}' but CUDA is not available here; use device=auto or cpu")
-    return device
 
 
 def load_checkpoint(family: Family, path: str) -> tuple[VPRNet, Any, dict[str, Any]]:
