@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import lcdzoo
 from lcdzoo.api import Sequence
 from lcdzoo.config import data_root
 
@@ -72,3 +73,11 @@ class LoopSequence(Sequence):
     @property
     def timestamps(self) -> np.ndarray:
         return np.arange(len(self)) * 0.1
+
+
+class LoopPlugin:
+    """Registers dataset ``loop``: a :class:`LoopSequence` of 60-frame laps (runner-level tests)."""
+
+    @lcdzoo.hookimpl
+    def lcdzoo_register_datasets(self, registry):
+        registry.add("loop", lambda cfg: LoopSequence(lap=60))

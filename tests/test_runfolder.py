@@ -18,14 +18,7 @@ from lcdzoo.experiment import run_experiment
 from lcdzoo.record import ResultError
 from lcdzoo.registry import build_registry
 from lcdzoo.runfolder import MANIFEST, RunFolderError, claim, config_hash, verify
-from tests.helpers import REPO, LoopSequence
-
-
-class LoopPlugin:
-    @lcdzoo.hookimpl
-    def lcdzoo_register_datasets(self, registry):
-        registry.add("loop", lambda cfg: LoopSequence(lap=60))
-
+from tests.helpers import REPO, LoopPlugin
 
 BASE = ["dataset=loop", "eval.progress=false", "eval.exclusion=20", "descriptor=thumbnail",
         "descriptor.size=[24,12]", "descriptor.patch=0"]

@@ -7,19 +7,11 @@ import os
 
 import pytest
 
-import lcdzoo
 from lcdzoo import store
 from lcdzoo.config import compose
 from lcdzoo.experiment import run_experiment
 from lcdzoo.registry import build_registry
-from tests.helpers import LoopSequence
-
-
-class LoopPlugin:
-    @lcdzoo.hookimpl
-    def lcdzoo_register_datasets(self, registry):
-        registry.add("loop", lambda cfg: LoopSequence(lap=60))
-
+from tests.helpers import LoopPlugin
 
 BASE = ["dataset=loop", "eval.progress=false", "eval.exclusion=20", "descriptor=thumbnail",
         "descriptor.size=[24,12]", "descriptor.patch=0"]
