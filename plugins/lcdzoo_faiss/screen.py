@@ -54,7 +54,6 @@ import functools
 import math
 import os
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -204,10 +203,11 @@ class Bf16Store:
         qh[:, : self.d] = torch.from_numpy(queries)  # rounds to nearest even
         t_hat = torch.from_numpy(np.asarray(shifts, dtype=np.float32)).to(torch.bfloat16)
         qh[:, self.d] = -t_hat
-        back = qh[:, : self.d].float().numpy()
-        q_norm = _norms_up(queries)
-        qh_norm = _norms_up(back)
-        res_norm = _norms_up(queries - back)  # the residuals are exact in float32
+        q = torch.from_numpy(queries)
+        back = qh[:, : self.d].float()
+        q_norm = _norms_up_torch(q)
+        qh_norm = _norms_up_torch(back)
+        res_norm = _norms_up_torch(back.sub_(q))  # minus the residuals, exact in float32
         t_abs = np.abs(t_hat.double().numpy())
         g = exact.gamma(self.d + 2)
         e = g * (qh_norm * self.max_hat + q_norm * max_norm + t_abs) + qh_norm * self.max_res + res_norm * max_norm
@@ -233,6 +233,19 @@ def _norms_up(x: np.ndarray) -> np.ndarray:
     return np.sqrt(squares / (1.0 - exact.gamma(d))) * (1.0 + 1e-12)
 
 
+def _norms_up_torch(x: Any) -> np.ndarray:
+    """:func:`_norms_up` of a float32 tensor's rows on torch's threads (the batch mode's queries:
+    three numpy passes cost 0.04 s of a 0.25 s batch at d = 4096). ``vector_norm`` sums the d
+    squares in float32 or wider, in some order (within ``gamma(d)`` of the true sum), and rounds the
+    square root once to float32 (relative ``u``): dividing by ``(1 - 2u) sqrt(1 - gamma(d))``
+    bounds the true norm from above."""
+    import torch
+
+    d = x.shape[1]
+    norms = torch.linalg.vector_norm(x, dim=1).double().numpy()
+    return norms / ((1.0 - 2.0 * exact._U) * math.sqrt(1.0 - exact.gamma(d))) * (1.0 + 1e-12)
+
+
 def _norm_up(x: np.ndarray) -> float:
     """:func:`_norms_up` of one vector (a BLAS dot: any order, the same bound)."""
     return math.sqrt(float(np.dot(x, x)) / (1.0 - exact.gamma(len(x)))) * (1.0 + 1e-12)
@@ -256,6 +269,14 @@ def to_keys(bits: np.ndarray) -> np.ndarray:
     return bits
 
 
+def _to_keys_torch(bits: np.ndarray) -> None:
+    """:func:`to_keys` in place on torch's threads (the same integer operations; numpy's run on one)."""
+    import torch
+
+    t = torch.from_numpy(bits)
+    t.bitwise_xor_(t.bitwise_right_shift(15).bitwise_and_(0x7FFF))
+
+
 def keys_to_float(keys: np.ndarray) -> np.ndarray:
     """float32 values of bf16 keys."""
     bits = to_keys(np.array(keys, dtype=np.int16))
@@ -271,20 +292,23 @@ def float_to_keys_down(values: np.ndarray) -> np.ndarray:
     return to_keys(high.view(np.int16).copy())
 
 
-_PIECE_ROWS = 256  # rows of the batch mode's product pieces (the staircase's leaves are 256 rows)
+_PIECE_ROWS = 1024  # rows of the batch mode's product pieces at most: a staircase tile's rows (1024, 512, 256)
 
 
 def _piece_columns(d: int) -> int:
-    """Columns of the batch mode's product pieces: about 2^21 multiply-adds per row-piece column
-    group, so that torch's per-call cost stays small against the product (512 columns at d = 4096)."""
-    return int(min(4096, max(512, 2 ** round(math.log2(max(1, (1 << 21) // d))))))
+    """Columns of the batch mode's product pieces: about 2^22 multiply-adds per row-piece column
+    group (1024 columns at d = 4096, 4096 from d = 1024 down), so that torch's per-call cost stays
+    small against the product. oneDNN's bf16 rate at d = 4112 by piece shape (rows x columns):
+    256 x 512 1357, 512 x 1024 2027, 1024 x 1024 2223 GFLOP/s (2 threads, quiet host)."""
+    return int(min(4096, max(512, 2 ** round(math.log2(max(1, (1 << 22) // d))))))
 
 
 def _round_rows(max_id: int, capacity: int) -> int:
-    """A prefix length rounded up to a multiple of 256 rows (within the allocated rows): the
-    stream's product then takes one shape per 256 frames instead of one per frame (oneDNN compiles
-    a kernel for each new shape: 2 ms a call when the shape changes every frame, 0.17 ms when not)."""
-    return min(-(-max_id // 256) * 256, capacity)
+    """A prefix length rounded up to a multiple of 64 rows (within the allocated rows): the
+    stream's product then takes one shape per 64 frames instead of one per frame (torch compiles a
+    kernel for each new shape: at 2000-4000 x 4112, 546 ns a row when every call has a new shape,
+    208 ns when not, 196 ns at one shape per 64 calls; 256 rows pays more in padding than it saves)."""
+    return min(-(-max_id // 64) * 64, capacity)
 
 
 MASKED = np.int16(-32768)  # below every key (-inf's key is -32641): masked entries
@@ -340,28 +364,25 @@ def _torch_pool() -> Iterator[None]:
 
 
 def _row_products(rows: Any, m: int, qvec: Any) -> np.ndarray:
-    """``rows[:m] @ qvec`` as float32, each product on one torch thread: on the calling thread, or
-    from ``exact._SPLIT_SCAN`` elements on in slices of whole 256-row pieces over the scan's thread
-    pool (``faiss.omp_get_max_threads()`` of them, as ``exact.prefix_search_scan``). torch's own
-    OpenMP pool waits at a barrier for a preempted worker: on a loaded host 14-28 ms for a
-    2560 x 4112 product that takes 0.9 ms on one thread."""
+    """``rows[:m] @ qvec`` as float32: on the calling thread for a small prefix, from
+    ``exact._SPLIT_SCAN`` elements on over torch's own threads (``faiss.omp_get_max_threads()`` of
+    them, the scan's budget, as ``exact.prefix_search_scan``). Measured at 2304 x 4112 on two cores
+    (``benchmarks/bench_retrieval.py`` notes): torch's pool 0.46 ms p50, halves on a Python pool
+    0.68 ms, one thread 0.83 ms; with two equal-priority busy processes on the cores, means of 1.9,
+    1.7 and 1.1 ms: the pool's edge under load is small, its cost when quiet is not."""
     import faiss
     import torch
 
-    threads = faiss.omp_get_max_threads()
+    threads = faiss.omp_get_max_threads() if m * rows.shape[1] >= exact._SPLIT_SCAN else 1
     previous = torch.get_num_threads()
-    torch.set_num_threads(1)
+    if threads != previous:
+        torch.set_num_threads(threads)
     try:
-        if threads < 2 or m * rows.shape[1] < exact._SPLIT_SCAN:
+        with _torch_pool():  # one thread in a child forked after torch's pool started
             return torch.mv(rows[:m], qvec).float().numpy()
-        key = (os.getpid(), threads)
-        if key not in exact._SCAN_POOLS:
-            exact._SCAN_POOLS[key] = ThreadPoolExecutor(threads, thread_name_prefix="lcdzoo-scan")
-        cuts = [min(m, -(-(m * i // threads) // 256) * 256) for i in range(threads + 1)]
-        parts = exact._SCAN_POOLS[key].map(lambda ab: torch.mv(rows[ab[0] : ab[1]], qvec), zip(cuts[:-1], cuts[1:]))
-        return torch.cat(list(parts)).float().numpy()
     finally:
-        torch.set_num_threads(previous)
+        if threads != previous:
+            torch.set_num_threads(previous)
 
 
 class BlockScreen:
@@ -403,7 +424,7 @@ class BlockScreen:
                 for c in range(c0, c1, step):  # full pieces, then one of a multiple of 64 columns
                     e1 = min(c + step, c + -(-(c1 - c) // 64) * 64, limit)
                     torch.matmul(qh[r:r1], rows[c:e1].T, out=scores[r:r1, c:e1])
-        to_keys(buf[:, : int(bmax[-1])])
+        _to_keys_torch(buf[:, : int(bmax[-1])])
         for a, b, top in leaves:
             buf[a:b, top:] = MASKED
             first = int(bmax[a])
@@ -411,10 +432,13 @@ class BlockScreen:
                 hidden = np.arange(first, top)[None, :] >= bmax[a:b, None]
                 np.copyto(buf[a:b, first:top], MASKED, where=hidden)
 
-    def threshold(self, lb: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """Keys of the certified thresholds from lower bounds ``lb`` (keys) of the K-th scores."""
+    def threshold(self, lb: np.ndarray, e: np.ndarray, rows: slice | None = None) -> np.ndarray:
+        """Keys of the certified thresholds from lower bounds ``lb`` (keys) of the K-th scores of the
+        block's ``rows`` (all by default). The part that ends the block sets the next block's shift."""
+        t_hat = self._t_hat if rows is None else self._t_hat[rows]
         tau = np.where(lb == MASKED, np.float32(-np.inf), keys_to_float(lb))  # fewer than K visible: all
         finite = np.isfinite(tau)
-        if np.any(finite):  # the next block's shift: the K-th scores of this block's last rows
-            self.shift = float(np.median((tau.astype(np.float64) + self._t_hat)[finite][-64:]))
+        ends_block = rows is None or rows.stop >= len(self._t_hat)
+        if ends_block and np.any(finite):  # the next block's shift: the K-th scores of this block's last rows
+            self.shift = float(np.median((tau.astype(np.float64) + t_hat)[finite][-64:]))
         return float_to_keys_down(thresholds(tau, e, self.rho))
