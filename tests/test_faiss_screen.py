@@ -225,3 +225,23 @@ def test_bf16_works_in_a_forked_child():
     assert child.exitcode == 0, "the child hung or failed"
     batch, stream = queue.get(timeout=5)
     assert batch == expected and stream == expected
+
+
+def test_auto_batch_screens_in_bf16_only_from_bf16_batch_from_d(monkeypatch):
+    """auto: a batch below BF16_BATCH_FROM_D dimensions takes float32 (bf16 is no faster there) and
+    says so; an explicit precision=bf16 screens at any d; the results are the float32 stream's."""
+    from lcdzoo_faiss import flat
+
+    monkeypatch.setattr(screen, "fast_bf16", lambda: True)
+    monkeypatch.setattr(flat, "BF16_BATCH_FROM_D", 32)
+    max_ids = lambda n: np.maximum(np.arange(n) - 5, 0)  # noqa: E731
+    for d, requested, path in ((24, "auto", "fp32"), (40, "auto", "bf16"), (24, "bf16", "bf16")):
+        x = near_ties(200, d, seed=d)
+        ref_s, ref_i = run_stream(x, 8, 5, precision="fp32")
+        index = FaissFlat(FlatConfig(precision=requested))
+        index.add(x)
+        assert index.info()["batch_precision"] is None
+        s, i = index.search_causal(x, 8, max_ids(len(x)))
+        assert index.info()["batch_precision"] == path, (d, requested)
+        assert (index._low is not None) == (path == "bf16")
+        assert np.array_equal(i, ref_i) and np.array_equal(s.view(np.int32), ref_s.view(np.int32))

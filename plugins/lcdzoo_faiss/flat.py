@@ -28,6 +28,11 @@ from lcdzoo_faiss.config import FlatConfig
 
 __all__ = ["FaissFlat", "FlatConfig"]
 
+#: ``precision=auto``: smallest dimension whose batch search screens in bf16. Measured on a 2-core
+#: Sapphire Rapids-class VM (N = 4541, K = 25, best of 5, ``benchmarks/bench_retrieval.py`` rows):
+#: bf16 / fp32 batch time 1.35 at d = 256, 1.00 at 512, 0.89 at 1024, 0.71 at 2048, 0.55 at 4096.
+BF16_BATCH_FROM_D = 1024
+
 
 def check_metric(metric: str) -> str:
     if metric not in ("ip", "l2"):
@@ -57,6 +62,7 @@ class FaissFlat(Index):
         self.rescored = 0  # pairs re-scored in float32 by the bf16 stream (its share is reported by info)
         self.screened = 0  # pairs screened in bf16 by the stream
         self.bf16_queries = 0  # stream queries screened in bf16 (the others took the float32 scan)
+        self.batch_precision: str | None = None  # the path the last batch search took
         self._shift = 0.0  # the last stream query's screened K-th score: the next one's shift
         self._index: faiss.Index | None = None
         self._max_norm = 0.0
@@ -122,6 +128,12 @@ class FaissFlat(Index):
         """A stream query takes the bf16 path when the index is bf16 and its prefix reaches ``bf16_from``."""
         return self.precision == "bf16" and max_id * int(self._index.d) >= self.bf16_from
 
+    def _batch_takes_bf16(self, d: int) -> bool:
+        """A batch search takes the bf16 path when the index is bf16 and, under ``auto``, ``d`` reaches
+        ``BF16_BATCH_FROM_D`` (below it the bf16 batch is no faster: the window and re-scoring of its
+        wider certified window cost what the faster product saves)."""
+        return self.precision == "bf16" and (self.requested_precision != "auto" or d >= BF16_BATCH_FROM_D)
+
     def _store_norms2(self, values: np.ndarray) -> None:
         start = len(self) - len(values)
         if len(self) > self._norms2.shape[0]:
@@ -182,7 +194,9 @@ class FaissFlat(Index):
         if len(self) == 0 or k <= 0:
             return self._empty(queries.shape[0], max(k, 0))
         self._ensure(queries.shape[1])
-        block_screen = screen.BlockScreen(self._bf16(), self._max_norm) if self.precision == "bf16" else None
+        low = self._batch_takes_bf16(queries.shape[1])
+        self.batch_precision = "bf16" if low else "fp32"
+        block_screen = screen.BlockScreen(self._bf16(), self._max_norm) if low else None
         return exact.causal_search_blocks(
             self.database(),
             queries,
@@ -217,6 +231,7 @@ class FaissFlat(Index):
             "rescored_share": self.rescored / self.screened if self.screened else None,
             "bf16_from": self.bf16_from if self.precision == "bf16" else None,
             "bf16_queries": self.bf16_queries,  # auto: prefixes below bf16_from stay on the float32 scan
+            "batch_precision": self.batch_precision,  # auto: below BF16_BATCH_FROM_D the batch stays float32
             "search_params": {},
             "train_source": None,
             "train_size": 0,
