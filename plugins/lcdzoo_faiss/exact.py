@@ -427,10 +427,11 @@ def causal_search_blocks(
             _block_scores(buf, qb, database, bmax, metric, xnorm2)
         else:  # screened keys in buf, the per-query bound E in widths (lcdzoo_faiss.screen)
             t0 = time.perf_counter()
-            widths = screen.block_scores(buf, qb, bmax)
-            threshold = screen.threshold
+            widths, threshold = screen.block_scores(buf, qb, bmax)
         t1 = time.perf_counter()
         cand = _window_candidates(buf, layout, k, widths, threshold)
+        if threshold is not None and threshold.next_shift is not None:  # the next block's shift
+            screen.shift = threshold.next_shift
         t2 = time.perf_counter()
         # re-scored on one thread: Faiss's OpenMP workers and BLAS's, alternating, spin against each
         # other on two cores (measured: re-scoring 46 -> 70 ms and the GEMMs slower at d = 4096)

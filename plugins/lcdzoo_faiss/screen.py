@@ -385,6 +385,24 @@ def _row_products(rows: Any, m: int, qvec: Any) -> np.ndarray:
             torch.set_num_threads(previous)
 
 
+class BlockThreshold:
+    """One block's certified thresholds (``_window_candidates``' ``threshold``), and the shift that
+    its K-th scores suggest for a later block (``next_shift``, None until called or when none is known)."""
+
+    def __init__(self, t_hat: np.ndarray, rho: float):
+        self.t_hat = t_hat  # each row's shift t^ (the product is q.x - t^)
+        self.rho = rho
+        self.next_shift: float | None = None
+
+    def __call__(self, lb: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """Keys of the certified thresholds from lower bounds ``lb`` (keys) of the K-th scores."""
+        tau = np.where(lb == MASKED, np.float32(-np.inf), keys_to_float(lb))  # fewer than K visible: all
+        finite = np.isfinite(tau)
+        if np.any(finite):  # a later block's shift: the K-th scores of this block's last rows
+            self.next_shift = float(np.median((tau.astype(np.float64) + self.t_hat)[finite][-64:]))
+        return float_to_keys_down(thresholds(tau, e, self.rho))
+
+
 class BlockScreen:
     """The batch mode's bf16 products, as int16 keys of the shifted bf16 scores."""
 
@@ -392,21 +410,21 @@ class BlockScreen:
         self.store = store
         self.max_norm = max_norm
         self.rho = RHO
-        self.shift = 0.0  # the previous block's typical K-th score: the next block's shift
-        self._t_hat = np.zeros(0)
+        self.shift = 0.0  # an earlier block's typical K-th score: the next block's shift
 
     def storage(self, size: int) -> np.ndarray:
         import torch
 
         return torch.empty(size, dtype=torch.bfloat16).view(torch.int16).numpy()
 
-    def block_scores(self, buf: np.ndarray, qb: np.ndarray, bmax: np.ndarray) -> np.ndarray:
-        """Fill ``buf`` (int16 keys, rows sorted by ``bmax``) like ``exact._block_scores``; returns E."""
+    def block_scores(self, buf: np.ndarray, qb: np.ndarray, bmax: np.ndarray) -> tuple[np.ndarray, BlockThreshold]:
+        """Fill ``buf`` (int16 keys, rows sorted by ``bmax``) like ``exact._block_scores``, shifted by
+        ``self.shift``; returns each row's bound E and the block's threshold."""
         with _torch_pool():
             qh, e = self.store.bound(qb, np.full(len(qb), self.shift), self.max_norm)
-            self._t_hat = -qh[:, self.store.d].double().numpy()
+            t_hat = -qh[:, self.store.d].double().numpy()
             self._products(buf, qh, bmax)
-        return e
+        return e, BlockThreshold(t_hat, self.rho)
 
     def _products(self, buf: np.ndarray, qh: Any, bmax: np.ndarray) -> None:
         import torch
@@ -431,14 +449,3 @@ class BlockScreen:
             if first < top:
                 hidden = np.arange(first, top)[None, :] >= bmax[a:b, None]
                 np.copyto(buf[a:b, first:top], MASKED, where=hidden)
-
-    def threshold(self, lb: np.ndarray, e: np.ndarray, rows: slice | None = None) -> np.ndarray:
-        """Keys of the certified thresholds from lower bounds ``lb`` (keys) of the K-th scores of the
-        block's ``rows`` (all by default). The part that ends the block sets the next block's shift."""
-        t_hat = self._t_hat if rows is None else self._t_hat[rows]
-        tau = np.where(lb == MASKED, np.float32(-np.inf), keys_to_float(lb))  # fewer than K visible: all
-        finite = np.isfinite(tau)
-        ends_block = rows is None or rows.stop >= len(self._t_hat)
-        if ends_block and np.any(finite):  # the next block's shift: the K-th scores of this block's last rows
-            self.shift = float(np.median((tau.astype(np.float64) + t_hat)[finite][-64:]))
-        return float_to_keys_down(thresholds(tau, e, self.rho))
