@@ -1,4 +1,4 @@
-"""``python -m lcdzoo.train descriptor=netvlad dataset=world_day_night``: train a descriptor's head.
+"""``python -m lcdzoo.train descriptor=netvlad|gem|dinov2 dataset=world_day_night``: train a descriptor's head.
 
 The configuration is the main job's (``conf/``, composed by :func:`lcdzoo.config.compose`:
 ``descriptor.*`` and ``dataset.*`` as usual), plus ``train.*`` overrides read into
@@ -6,7 +6,9 @@ The configuration is the main job's (``conf/``, composed by :func:`lcdzoo.config
 training split (never the evaluated frames) and its poses: positives within the ground-truth radius,
 negatives beyond ``train.negative_dist`` (:mod:`lcdzoo.mining`). The result is a checkpoint that
 ``descriptor.checkpoint=PATH`` loads, with a JSON record beside it (training data, config hash,
-loss curve, seed). Mistakes are reported in one line with exit status 2.
+loss curve, seed); for ``gem`` and ``dinov2``, whose ``descriptor.checkpoint`` is the backbone's
+weights, the trained head is loaded with ``descriptor.head=PATH`` instead. Mistakes are reported in one
+line with exit status 2.
 """
 
 from __future__ import annotations
@@ -20,7 +22,11 @@ from typing import Any
 from lcdzoo.errors import ConfigError, DatasetError, LcdzooError, report
 
 #: descriptors that can be trained, and the function that trains each
-TRAINERS = {"netvlad": "lcdzoo_netvlad.training:train"}
+TRAINERS = {
+    "netvlad": "lcdzoo_netvlad.training:train",
+    "gem": "lcdzoo_vit.training:train_gem",
+    "dinov2": "lcdzoo_vit.training:train_dinov2",
+}
 
 
 @dataclass
@@ -38,8 +44,9 @@ class TrainConfig:
     max_angle: float = 0.3  # positives: radians
     exclusion: int = 10  # positives are more than this many (used) frames apart
     negative_dist: float = 25.0  # negatives: metres
-    # also train the PCA-whitening (descriptor.pca_dim, .whiten) as a linear layer initialised from PCA and keep
-    # it in the checkpoint; false (default, measured better): the descriptor refits it on the trained layer
+    # netvlad: also train the PCA-whitening (descriptor.pca_dim, .whiten) as a linear layer initialised from PCA and
+    # keep it in the checkpoint; false (default, measured better): the descriptor refits it on the trained layer.
+    # gem / dinov2: their head's projection is always trained (it is most of the head); this field is not read
     projection: bool = False
     projection_lr: float = 0.0  # Adam learning rate of the projection; 0: train.lr
     device: str = "auto"  # auto (CUDA when available), cpu, cuda
@@ -157,9 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     except LcdzooError as exc:
         return report(exc)
     curve = record["loss_curve"]
+    load_with = record.get("load_with") or f"descriptor.checkpoint={record['checkpoint']}"
     print(f"lcdzoo.train: wrote {record['checkpoint']} (loss {curve[0]:.4f} -> {curve[-1]:.4f} over "
           f"{len(curve) - 1} epochs; training Recall@1 {record['train_recall@1'][0]:.3f} -> "
-          f"{record['train_recall@1'][-1]:.3f}); evaluate with descriptor.checkpoint={record['checkpoint']}")
+          f"{record['train_recall@1'][-1]:.3f}); evaluate with {load_with}")
     return 0
 
 

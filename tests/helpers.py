@@ -81,3 +81,37 @@ class LoopPlugin:
     @lcdzoo.hookimpl
     def lcdzoo_register_datasets(self, registry):
         registry.add("loop", lambda cfg: LoopSequence(lap=60))
+
+
+#: places of :class:`TwoTraverses`
+PLACES = 16
+
+
+class TwoTraverses(Sequence):
+    """16 places 5 m apart, driven by day and again darker and noisier (each place seen twice)."""
+
+    name = "synthetic/day+dusk"
+
+    def __init__(self) -> None:
+        rng = np.random.default_rng(7)
+        textures = rng.integers(0, 256, (PLACES, 8, 16, 3)).astype(np.float32)
+        day = [np.kron(t, np.ones((4, 4, 1))) for t in textures]  # 32x64 blocky scenes
+        noise = np.random.default_rng(8)
+        dusk = [np.clip(0.35 * d + 20 + noise.normal(0, 25, d.shape), 0, 255) for d in day]
+        self.frames = [f.astype(np.uint8) for f in day + dusk]
+        poses = np.tile(np.eye(4), (2 * PLACES, 1, 1))
+        poses[:, 0, 3] = 5.0 * np.tile(np.arange(PLACES), 2)
+        self._poses = poses
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def load(self, index: int) -> np.ndarray:
+        return self.frames[index]
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self._poses
+
+    def info(self) -> dict:
+        return {"places": PLACES}

@@ -16,7 +16,8 @@ and loses to the refitted whitening, so it is not the default (measurements: REA
 The checkpoint holds the layer (and
 the trained projection) in the ``lcdzoo-netvlad`` layout (read by
 :func:`lcdzoo_netvlad.checkpoints.load_trained_layer`); a JSON record beside it holds the training
-data, config hash, loss curve and seed.
+data, config hash, loss curve and seed. The feature cache, mining, loss and loop are shared with the
+GeM / DINOv2 head trainers (:mod:`lcdzoo_netvlad.triplets`).
 """
 
 from __future__ import annotations
@@ -33,15 +34,23 @@ import torch.nn.functional as F
 from torch import nn
 
 from lcdzoo.api import Sequence
-from lcdzoo.atomic import write_atomic, write_json_atomic, write_npy_atomic
-from lcdzoo.cache import cache_dir, content_key, entry_ok, write_digest
 from lcdzoo.errors import DatasetError
-from lcdzoo.mining import PoseMining, mine
 from lcdzoo_netvlad import fitting
 from lcdzoo_netvlad.checkpoints import TRAINED_FORMAT, TRAINED_VERSION
 from lcdzoo_netvlad.config import NetVLADConfig
 from lcdzoo_netvlad.layer import NetVLAD, estimate_alpha
 from lcdzoo_netvlad.pca import fit_whitening, max_pca_dim
+from lcdzoo_netvlad.triplets import (
+    cached_maps,
+    curves_block,
+    describe_all,
+    fit,
+    save_checkpoint,
+    select_and_mine,
+    training_block,
+)
+
+__all__ = ["Head", "describe_all", "feature_maps", "init_layer", "init_projection", "save", "train"]
 
 log = logging.getLogger("lcdzoo.netvlad")
 
@@ -50,28 +59,13 @@ FEATURES_VERSION = 1
 
 
 def feature_maps(desc: Any, training: Sequence, indices: np.ndarray) -> np.ndarray:
-    """``(n, P, C)`` float16 local features of the chosen frames, computed once and cached."""
+    """``(n, P, C)`` float16 L2-normalised local features of the chosen frames, computed once and cached."""
     c = desc.config
-    key = content_key({
+    key = {
         "version": FEATURES_VERSION, "weights": fitting.file_identity(desc.weights_path), "layer": desc.layer,
         "long_side": c.long_side, "size": list(c.size), "training": fitting.training_identity(training, indices),
-    })
-    path = cache_dir("netvlad", "train", key) / "maps.npy"
-    if entry_ok([path], "the cached training feature maps"):
-        return np.load(path, mmap_mode="r")
-    maps: list[np.ndarray] = []
-    for frame, fmap in fitting.iterate_training(training, indices, c.batch_size, desc.local_features):
-        if maps and fmap.shape != maps[0].shape:
-            raise DatasetError(
-                f"{training.name}: frame {frame} gives a {fmap.shape[0]}-location feature map, frame "
-                f"{int(indices[0])} {maps[0].shape[0]}; training needs frames of one size: set "
-                "descriptor.size=[width,height]"
-            )
-        maps.append(fmap.astype(np.float16))
-    stacked = np.stack(maps)
-    write_npy_atomic(path, stacked)
-    write_digest(path)
-    return stacked
+    }
+    return cached_maps(("netvlad", "train"), key, training, indices, c.batch_size, desc.local_features)
 
 
 def init_layer(maps: np.ndarray, clusters: int, per_image: int, iters: int, alpha: float, seed: int) -> NetVLAD:
@@ -116,48 +110,6 @@ def init_projection(pool: NetVLAD, x: torch.Tensor, pca_dim: int, whiten: bool) 
                                  "fitted_on_frames": int(len(vlad))}
 
 
-def describe_all(layer: nn.Module, x: torch.Tensor, chunk: int = 256) -> torch.Tensor:
-    """Unit descriptors of every ``(n, C, P)`` map, without gradients."""
-    with torch.no_grad():
-        return torch.cat([layer(x[i : i + chunk]) for i in range(0, len(x), chunk)])
-
-
-def hardest(sim: torch.Tensor, mining: PoseMining, anchors: np.ndarray, k: int) -> tuple[torch.Tensor, ...]:
-    """Best positive and ``k`` hardest negatives of each anchor (``valid`` marks real negatives)."""
-    device = sim.device
-    pos_mask = torch.from_numpy(mining.positive[anchors]).to(device)
-    neg_mask = torch.from_numpy(mining.negative[anchors]).to(device)
-    s = sim[torch.from_numpy(anchors).to(device)]
-    positive = s.masked_fill(~pos_mask, -torch.inf).argmax(1)
-    k = min(k, s.shape[1])
-    neg_sim, negative = s.masked_fill(~neg_mask, -torch.inf).topk(k, dim=1)
-    return positive, negative, torch.isfinite(neg_sim)
-
-
-def triplet_loss(d: torch.Tensor, a: torch.Tensor, p: torch.Tensor, n: torch.Tensor, valid: torch.Tensor,
-                 margin: float) -> torch.Tensor:
-    """Mean of ``max(0, m + |a-p|^2 - |a-n|^2)`` over the valid (anchor, negative) pairs of unit rows ``d``."""
-    d_ap = 2.0 - 2.0 * (d[a] * d[p]).sum(1)
-    d_an = 2.0 - 2.0 * (d[a][:, None, :] * d[n]).sum(2)
-    hinge = torch.relu(margin + d_ap[:, None] - d_an) * valid
-    return hinge.sum() / valid.sum().clamp(min=1)
-
-
-def evaluate(layer: nn.Module, x: torch.Tensor, mining: PoseMining, anchors: np.ndarray, k: int,
-             margin: float) -> tuple[float, float, tuple[torch.Tensor, ...]]:
-    """(mined triplet loss over all anchors, Recall@1 of the anchors among their labelled frames,
-    the mined (positive, negatives, valid) the next epoch trains on)."""
-    d = describe_all(layer, x)
-    sim = d @ d.T
-    mined = hardest(sim, mining, anchors, k)
-    a = torch.from_numpy(anchors).to(d.device)
-    loss = float(triplet_loss(d, a, *mined, margin))
-    labelled = torch.from_numpy(mining.positive[anchors] | mining.negative[anchors]).to(d.device)
-    top = sim[a].masked_fill(~labelled, -torch.inf).argmax(1).cpu().numpy()
-    recall = float(mining.positive[anchors, top].mean())
-    return loss, recall, mined
-
-
 def _device(name: str) -> torch.device:
     from lcdzoo_netvlad.descriptor import resolve_device
 
@@ -177,16 +129,12 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
                           f"descriptor.backbone={config.backbone} is not supported")
     desc = NetVLADDescriptor(dataclasses.replace(config, device=str(device)))
     timings = {"backbone_s": time.perf_counter() - started}
-    indices = fitting.frame_indices(len(training), tc.max_frames)
-    poses = np.asarray(training.poses)[indices]
-    mining = mine(poses, tc.max_dist, tc.max_angle, tc.exclusion, tc.negative_dist, where=training.name)
-    anchors = mining.anchors
+    indices, mining = select_and_mine(training, tc)
     t0 = time.perf_counter()
     maps = feature_maps(desc, training, indices)
     timings["features_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     torch.manual_seed(tc.seed)
-    rng = np.random.default_rng(tc.seed)
     if desc.pool is not None:  # fine-tuning a trained checkpoint
         layer = desc.pool.to("cpu")
     else:
@@ -200,37 +148,13 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
     projection, projection_info = None, None
     if tc.projection and config.pca_dim > 0:
         projection, projection_info = init_projection(layer, x, config.pca_dim, config.whiten)
-    head = Head(layer, projection).train()
+    head = Head(layer, projection)
     timings["projection_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     groups = [{"params": list(layer.parameters()), "lr": tc.lr}]
     if projection is not None:
         groups.append({"params": list(projection.parameters()), "lr": tc.projection_lr or tc.lr})
-    optimiser = torch.optim.Adam(groups)
-    loss, recall, (p_all, n_all, v_all) = evaluate(head, x, mining, anchors, tc.negatives, tc.margin)
-    curve, recalls, steps = [loss], [recall], []
-    log.info("netvlad train: epoch 0 loss %.4f recall@1 %.3f", loss, recall)
-    for epoch in range(1, tc.epochs + 1):
-        order = rng.permutation(len(anchors))
-        for start in range(0, len(order), tc.batch):
-            rows = order[start : start + tc.batch]
-            a_idx = torch.from_numpy(anchors[rows]).to(device)
-            rows_t = torch.from_numpy(rows).to(device)
-            p, n, valid = p_all[rows_t], n_all[rows_t], v_all[rows_t]
-            frames, inverse = torch.unique(torch.cat([a_idx, p, n.flatten()]), return_inverse=True)
-            d = head(x[frames])
-            b = len(rows)
-            a_l, p_l, n_l = inverse[:b], inverse[b : 2 * b], inverse[2 * b :].reshape(n.shape)
-            batch_loss = triplet_loss(d, a_l, p_l, n_l, valid, tc.margin)
-            optimiser.zero_grad()
-            batch_loss.backward()
-            optimiser.step()
-            steps.append(float(batch_loss.detach()))
-        loss, recall, (p_all, n_all, v_all) = evaluate(head, x, mining, anchors, tc.negatives, tc.margin)
-        curve.append(loss)
-        recalls.append(recall)
-        log.info("netvlad train: epoch %d loss %.4f recall@1 %.3f", epoch, loss, recall)
-    timings["train_s"] = time.perf_counter() - t0
+    curves = fit(head, x, mining, tc, groups, "netvlad")
+    timings["train_s"] = curves.seconds
     head = head.cpu().eval()
     record = {
         "format": TRAINED_FORMAT,
@@ -246,22 +170,9 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
         "projection": projection_info,
         "long_side": config.long_side,
         "size": list(config.size),
-        "training": {
-            "name": training.name,
-            "frames_total": len(training),
-            "frames_used": [int(i) for i in indices],
-            "identity": fitting.training_identity(training, indices),
-            "mining": {**mining.summary(), "max_dist": tc.max_dist, "max_angle": tc.max_angle,
-                       "exclusion": tc.exclusion, "negative_dist": tc.negative_dist},
-        },
+        "training": training_block(training, indices, mining, tc),
         **provenance,
-        "train": dataclasses.asdict(tc),
-        "seed": tc.seed,
-        "loss": "triplet (best positive, hardest negatives, squared distances)",
-        "loss_curve": curve,
-        "step_losses": steps,
-        "train_recall@1": recalls,
-        "device": str(device),
+        **curves_block(curves, tc, device),
         **{k: round(v, 3) for k, v in timings.items()},
         "total_s": round(time.perf_counter() - started, 3),
     }
@@ -271,9 +182,6 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
 
 def save(out: Path, head: Head, record: dict[str, Any]) -> None:
     """The checkpoint (tensors + plain metadata; ``torch.load(weights_only=True)`` reads it) and its JSON."""
-    import json
-
-    out.parent.mkdir(parents=True, exist_ok=True)
     layer = head.pool
     state = {
         "pool.centroids": layer.centroids.detach().clone(),
@@ -291,7 +199,5 @@ def save(out: Path, head: Head, record: dict[str, Any]) -> None:
         "weights": record["weights"],
         "alpha": float(record["alpha_init"]),
         "state_dict": state,
-        "record": json.dumps({k: v for k, v in record.items() if k not in ("step_losses", "config")}, default=str),
     }
-    write_atomic(out, lambda tmp: torch.save(payload, tmp))
-    write_json_atomic(out.with_suffix(".json"), record)
+    save_checkpoint(out, payload, record)

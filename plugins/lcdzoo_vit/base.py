@@ -4,7 +4,10 @@ A subclass builds ``self.network``, implements :meth:`PooledDescriptor._forward`
 call: a batch of normalised images to the tensor its pooling reads) and
 :meth:`PooledDescriptor._raw` (one float32 row per image, before whitening, computed through
 :meth:`PooledDescriptor._net`) and, when it needs a vocabulary, :meth:`PooledDescriptor._local` (the
-local features k-means clusters).
+local features k-means clusters) and, to be trainable, :meth:`PooledDescriptor._pre_pool` (the
+``(B, P, C)`` features its pooling reads) and :meth:`PooledDescriptor._head_identity`.
+With ``descriptor.head=PATH`` a trained head (:mod:`lcdzoo_vit.head`) pools those features with its
+learnt ``p`` and projects them instead of the fixed pooling and the fitted whitening.
 
 Speed on the CPU (measured in ``benchmarks/bench_encode_models.py``): with ``precision=bf16`` a
 subclass that sets ``bf16_weights`` holds its weights in bf16 (cast once, not by autocast on every
@@ -38,6 +41,7 @@ from lcdzoo.cache import cache_dir
 from lcdzoo.errors import ConfigError
 from lcdzoo.threads import torch_threads
 from lcdzoo_vit.config import PooledConfig
+from lcdzoo_vit.head import PooledHead, check_matches, read_head
 
 log = logging.getLogger("lcdzoo.vit")
 
@@ -95,6 +99,8 @@ class PooledDescriptor(Descriptor):
         self.raw_dim: int | None = None
         self.net_dtype = torch.float32
         self._compiled: Any = None
+        self.head: PooledHead | None = None
+        self.head_info: dict[str, Any] | None = None
 
     def _finish_network(self) -> None:
         """Eval mode, no gradients, on the device, channels-last when asked, bf16 weights if so set."""
@@ -106,6 +112,20 @@ class PooledDescriptor(Descriptor):
             self.network.to(torch.bfloat16)
         if self.config.compile:
             self._compiled = torch.compile(self._forward, dynamic=False)
+        if self.config.head:
+            self._load_head(self.config.head)
+
+    def _load_head(self, path: str) -> None:
+        """The head trained by ``python -m lcdzoo.train``, checked against this descriptor."""
+        found = read_head(path)
+        check_matches(found, self._head_identity(), self.weights_identity)
+        self.head = found.head.to(self.device)
+        self.head_info = {"path": found.path, "trained_on": found.trained_on, "dim": found.head.dim,
+                          **({"p": round(float(found.head.p), 4)} if found.head.p is not None else {}),
+                          "identity": fitting.file_identity(found.path)}
+        if self.config.whiten:
+            log.info("%s: descriptor.head's trained projection replaces the PCA-whitening (descriptor.whiten)",
+                     self.cache_name)
 
     def _net(self, x: torch.Tensor) -> torch.Tensor:
         """:meth:`_forward`, compiled when ``descriptor.compile=true`` (frozen weights; see the module doc)."""
@@ -142,6 +162,14 @@ class PooledDescriptor(Descriptor):
         """``(B, 3, H, W)`` -> ``(B, P, C)`` float32 local features (what the vocabulary clusters)."""
         raise NotImplementedError
 
+    def _pre_pool(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, H, W)`` -> ``(B, P, C)``: what the pooling (and a trained head) reads, unnormalised."""
+        raise NotImplementedError
+
+    def _head_identity(self) -> dict[str, str]:
+        """descriptor, arch, layer, pooling, facet: what a trained head must have been trained for."""
+        raise NotImplementedError
+
     def _fit_config(self) -> dict[str, Any]:
         """Everything in the config that changes the fitted state (the cache key)."""
         c = self.config
@@ -155,10 +183,14 @@ class PooledDescriptor(Descriptor):
     # -- contract ------------------------------------------------------------------------------
     @property
     def needs_fit(self) -> bool:
+        if self.head is not None:  # a trained head replaces the vocabulary-free pooling and the whitening
+            return False
         return (self.needs_vocabulary and self.centres is None) or (self.config.whiten and self.whitening is None)
 
     @property
     def dim(self) -> int | None:
+        if self.head is not None:
+            return self.head.dim
         return self.whitening.dim if self.whitening is not None else self.raw_dim
 
     def encode(self, images: list[np.ndarray]) -> np.ndarray:
@@ -196,6 +228,7 @@ class PooledDescriptor(Descriptor):
             "pca_dim": None if self.whitening is None else self.whitening.dim,
             "dim": self.dim,
             "fitted_on": self.fitted_on,
+            **({"head": self.head_info} if self.head_info else {}),
         }
 
     def fit(self, training: Sequence) -> None:
@@ -257,13 +290,23 @@ class PooledDescriptor(Descriptor):
         return autocast("fp32" if self.net_dtype == torch.bfloat16 else self.precision, self.device)
 
     def _raw_checked(self, x: torch.Tensor) -> torch.Tensor:
-        with self._autocast():
-            raw = self._raw(x)
+        if self.head is not None:
+            with self._autocast():
+                local = self._pre_pool(x)
+            if local.shape[2] != self.head.channels:
+                raise ConfigError(f"descriptor.head='{self.config.head}' pools {self.head.channels}-channel "
+                                  f"features, this descriptor's have {local.shape[2]}; retrain the head")
+            raw = self.head.pool(local)
+        else:
+            with self._autocast():
+                raw = self._raw(x)
         raw = raw.float()
         self.raw_dim = int(raw.shape[1])
         return raw
 
     def _finish(self, raw: torch.Tensor) -> torch.Tensor:
+        if self.head is not None:
+            return self.head.project(raw)
         if self._whiten_t is not None:
             w, b = self._whiten_t
             raw = torch.addmm(b, F.normalize(raw, p=2, dim=1), w.T)
@@ -303,13 +346,22 @@ class PooledDescriptor(Descriptor):
 
     def local_features(self, images: list[np.ndarray]) -> list[np.ndarray]:
         """``(P, C)`` L2-normalised local features of each image (what k-means clusters)."""
+        return self._per_image(images, self._local, normalise=True)
+
+    def pre_pool_features(self, images: list[np.ndarray]) -> list[np.ndarray]:
+        """``(P, C)`` float32 features each image's pooling reads (what a head is trained on)."""
+        return self._per_image(images, self._pre_pool, normalise=False)
+
+    def _per_image(self, images: list[np.ndarray], fn: Any, normalise: bool) -> list[np.ndarray]:
+        """``fn`` (``(B, 3, H, W)`` -> ``(B, P, C)``, under autocast) per batch, as one float32 array per
+        image, each location L2-normalised when ``normalise``."""
         out: list[np.ndarray | None] = [None] * len(images)
         with self._threads(), torch.inference_mode():
             for idx, x in self._batches(images):
                 with self._autocast():
-                    feats = self._local(x)
-                feats = F.normalize(feats.float(), p=2, dim=2).cpu().numpy()
-                for j, m in zip(idx, feats, strict=True):
+                    feats = fn(x)
+                feats = F.normalize(feats.float(), p=2, dim=2) if normalise else feats.float()
+                for j, m in zip(idx, feats.cpu().numpy(), strict=True):
                     out[j] = np.ascontiguousarray(m)
         return out  # type: ignore[return-value]
 

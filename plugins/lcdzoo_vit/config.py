@@ -30,9 +30,15 @@ class PooledConfig(PartConfig):
 
     ``whiten``: PCA-whitening fitted on the dataset's training split (to ``pca_dim`` dimensions; 0: as
     many as the training split allows), cached on disk like NetVLAD's fitted state.
+
+    ``head``: a head trained by ``python -m lcdzoo.train descriptor=gem|dinov2`` on the frozen network
+    (:mod:`lcdzoo_vit.head`: GeM with a learnt ``p``, or the CLS token, then a trained linear
+    projection); it replaces ``p`` and the PCA-whitening (nothing is fitted), and must have been
+    trained for this backbone, layer, pooling and backbone weights (else an error names the file).
     """
 
     checkpoint: str = ""  # weights file (see each descriptor); empty: its default weights
+    head: str = ""  # a head trained by `python -m lcdzoo.train` (learnt GeM p + projection); replaces p and whiten
     weights: str = ""  # "" (from the package or checkpoint) or "random" (smoke tests; says so everywhere)
     long_side: int = 640
     size: list[int] = field(default_factory=list)  # fixed [width, height]; overrides long_side

@@ -115,6 +115,18 @@ class DinoV2Descriptor(PooledDescriptor):
         which = {"query": 0, "key": 1, "value": 2}[self.config.facet]
         return qkv[:, self.network.num_prefix_tokens :, which * dim : (which + 1) * dim]
 
+    def _pre_pool(self, x: torch.Tensor) -> torch.Tensor:
+        """``pooling=cls``: the final CLS token as a one-location map; else the patch features of ``layer``."""
+        if self.config.pooling == "cls":
+            return self._net(x)[:, :1]
+        return self._local(x)
+
+    def _head_identity(self) -> dict[str, str]:
+        c = self.config
+        cls = c.pooling == "cls"
+        return {"descriptor": "dinov2", "arch": c.model, "layer": "final" if cls else str(self.layer),
+                "pooling": c.pooling, "facet": "token" if cls else c.facet}
+
     def _raw(self, x: torch.Tensor) -> torch.Tensor:
         c = self.config
         if c.pooling == "cls":

@@ -89,9 +89,18 @@ class GeMDescriptor(PooledDescriptor):
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.network(x)
 
+    def _pre_pool(self, x: torch.Tensor) -> torch.Tensor:
+        return self._net(x).flatten(2).transpose(1, 2)  # (B, C, h, w) -> (B, h*w, C)
+
     def _raw(self, x: torch.Tensor) -> torch.Tensor:
-        fmap = self._net(x)  # (B, C, h, w)
-        return pooling.pool(fmap.flatten(2).transpose(1, 2), self.config.pooling, self.config.p)
+        return pooling.pool(self._pre_pool(x), self.config.pooling, self.config.p)
+
+    def _head_identity(self) -> dict[str, str]:
+        return {"descriptor": "gem", "arch": self.config.backbone, "layer": self._layer_name(),
+                "pooling": self.config.pooling, "facet": ""}
+
+    def _layer_name(self) -> str:
+        return "head" if self.layer == "head" else f"blocks.{self.layer}"
 
     def _fit_config(self) -> dict[str, Any]:
         c = self.config
@@ -99,5 +108,5 @@ class GeMDescriptor(PooledDescriptor):
 
     def _extra_info(self) -> dict[str, Any]:
         c = self.config
-        return {"backbone": c.backbone, "layer": "head" if self.layer == "head" else f"blocks.{self.layer}",
+        return {"backbone": c.backbone, "layer": self._layer_name(),
                 "pooling": c.pooling, **({"p": c.p} if c.pooling == "gem" else {})}
