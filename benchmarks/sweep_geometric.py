@@ -26,10 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from lcdzoo.api import Candidates, FilterContext
+from lcdzoo.api import Candidates
 from lcdzoo.config import compose
 from lcdzoo.experiment import eval_config
-from lcdzoo.filterchain import FilterChain, run_on_candidates
+from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext, run_on_candidates
 from lcdzoo.metrics import evaluate
 from lcdzoo.registry import build_registry
 from lcdzoo.runner import ground_truth_of, select_keyframes
@@ -83,7 +83,7 @@ class Memo:
 
     def __init__(self):
         self.caches: dict[tuple, Any] = {}
-        self.pairs: dict[tuple, tuple[int, int]] = {}
+        self.pairs: dict[tuple, tuple[tuple[int, int], Any, Any]] = {}
         self.verify_s = self.detect_s = 0.0
         self.n_verify = self.n_detect = 0
 
@@ -101,10 +101,10 @@ class Memo:
             pair = (key, id(a), id(b))
             if pair not in memo.pairs:
                 t0 = time.process_time()
-                memo.pairs[pair] = verify(a, b)
+                memo.pairs[pair] = (verify(a, b), a, b)  # a and b held: their ids are not reused while memoised
                 memo.verify_s += time.process_time() - t0
                 memo.n_verify += 1
-            return memo.pairs[pair]
+            return memo.pairs[pair][0]
 
         def detected(image):
             t0 = time.process_time()
@@ -145,14 +145,27 @@ def main() -> None:
               flush=True)
 
     row("(no filter: the run's candidates)", base, None)
+    source = None
+    if any("min_inliers=auto" in text for text in a.configs):  # calibration needs the run's fitted descriptor
+        from lcdzoo.experiment import fit_descriptor
+
+        dspec = registry.get("descriptor", cfg.descriptor.name)
+        descriptor = dspec.create(cfg.descriptor)
+        print(f"  descriptor fitted on: {fit_descriptor(descriptor, dspec.name, sequence, ev)}", flush=True)
+        source = CalibrationSource(sequence.training_split, descriptor, dspec, ev)
     for text in a.configs:
         node = {"name": "geometric", **parse(text)}
         chain = FilterChain.from_config({"geometric": node}, registry)
         filt = chain.stages[0][2]
         memo.attach(filt)
-        context = FilterContext(sequence, keyframes, k, int(ev.exclusion), "dense", "ip")
+        context = RunContext(sequence, keyframes, k, int(ev.exclusion), "dense", "ip", calibration=source)
         out = run_on_candidates(chain, base, context)
         row(text, out, filt.n_verified / max(len(base.query), 1))
+        if filt.auto:
+            cal = filt.calibration or {}
+            print(f"    calibrated min_inliers={cal.get('min_inliers')} ({cal.get('by')}) on {cal.get('training')}: "
+                  f"{cal.get('queries')} queries, {cal.get('queries_with_loop')} with a loop, training scores "
+                  f"{cal.get('training_scores')}", flush=True)
         if a.save:
             write_candidates(out, Path(a.save) / str(a.configs.index(text)))
     if memo.n_verify and memo.n_detect:

@@ -8,13 +8,34 @@ filter that broke the contract, so a plugin bug is never read as a bad metric.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from lcdzoo.api import FILTER_NEEDS, Filter, FilterContext, Keyframe, QueryCandidates
+from lcdzoo.api import FILTER_NEEDS, Filter, FilterContext, Keyframe, QueryCandidates, Sequence
 from lcdzoo.errors import ConfigError, PluginOutputError
 from lcdzoo.registry import PartSpec, Registry
+
+
+@dataclass
+class CalibrationSource:
+    """What a filter may calibrate an operating point on: never the evaluated ground truth, but the run's
+    training split (made on first call; None when the dataset has none), the run's fitted descriptor
+    and its spec, and the evaluation settings (the ground-truth rule: exclusion, max_dist, max_angle)."""
+
+    training: Callable[[], Sequence | None]
+    descriptor: Any
+    dspec: Any  # lcdzoo.registry.PartSpec of the descriptor
+    ev: Any  # lcdzoo.config.EvalConfig
+
+
+@dataclass
+class RunContext(FilterContext):
+    """The context a run starts its filters with: :class:`FilterContext` plus what they may calibrate on."""
+
+    calibration: CalibrationSource | None = None
 
 
 def filter_nodes(cfg_filter: Any) -> list[tuple[str, Any]]:

@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 
 from lcdzoo import faults, groundtruth
-from lcdzoo.api import BOW, DENSE, Candidates, FilterContext, Keyframe, QueryCandidates, Sequence
+from lcdzoo.api import BOW, DENSE, Candidates, Keyframe, QueryCandidates, Sequence
 from lcdzoo.config import EvalConfig
 from lcdzoo.errors import DatasetError, LcdzooError, PluginOutputError
-from lcdzoo.filterchain import FilterChain
+from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext
 from lcdzoo.groundtruth import GroundTruth
 from lcdzoo.registry import PartSpec
 
@@ -144,9 +144,10 @@ class Stream:
         """Stream (or batch) over ``keyframes``; ``encoded`` (:class:`lcdzoo.encoding.Encoded`) gives every
         keyframe's vector and times already, from the encoding stage (the descriptor store)."""
         if self.filters:
-            self.filters.start(FilterContext(
+            self.filters.start(RunContext(
                 sequence=self.sequence, keyframes=np.asarray(keyframes, np.int64), k=self.k, exclusion=int(self.ev.exclusion),
                 vectors=str(self.dspec.vectors), metric=str(getattr(self.index, "metric", "ip")),
+                calibration=CalibrationSource(self.sequence.training_split, self.descriptor, self.dspec, self.ev),
             ))
         return self._batch(keyframes, encoded) if self.ev.mode == "batch" else self._stream(keyframes, encoded)
 

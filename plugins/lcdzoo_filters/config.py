@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from lcdzoo.api import PartConfig
 
@@ -38,7 +39,9 @@ class GeometricConfig(PartConfig):
     confidence: float = 0.999
     max_iters: int = 2000
     focal: float = 0.0  # essential only: focal length in pixels (0: the image's larger side)
-    min_inliers: int = 20  # a candidate with fewer inliers is rejected
+    min_inliers: Any = 20  # a candidate with fewer inliers is rejected; auto: calibrated on the training split (calibration.py)
+    calibrate_by: str = "per_query"  # auto: per_query (best per-query maxR@100%P at K=1 on training) | pairs (above every false pair)
+    calibrate_queries: int = 0  # auto: training queries verified (0: all; n: n evenly spaced, cheaper)
     order: str = "inliers"  # inliers (re-rank by inlier count) | retrieval (accepted first, in retrieval order, as ORB-SLAM)
     score: str = "retrieval"  # a verified candidate's score: retrieval (kept) | inliers | ratio (inliers / matches); see the docstring
     max_candidates: int = 10  # verify only the first n candidates (0: all K); the others are dropped (~23 ms CPU each; 2 fit the budget)

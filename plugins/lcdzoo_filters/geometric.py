@@ -33,6 +33,12 @@ The inlier score wins at K >= 5 (0.340 against 0.035: a query's true frame is am
 with many inliers). ``min_inliers=30`` gives 0.110 at K=1 (50: 0.100), but that was chosen on the
 evaluated frames themselves, so the default stays 20.
 
+``min_inliers=auto`` chooses the threshold on the run's training split instead, never on the evaluated
+frames (:mod:`lcdzoo_filters.calibration`: the run's descriptor retrieves on the training frames, this
+filter verifies the candidates once, and the threshold with the best per-query max recall at 100 %
+precision at K=1 there is kept; ``calibrate_by=pairs``: the smallest above every false training pair).
+The value and the data it came from are in ``info()["calibration"]``; the table is cached.
+
 Cost: about 10 ms CPU to detect 2000 ORB features in a 960x540 frame (once per frame) and 23 ms CPU
 per verified candidate (matching and MAGSAC), so the default 10 candidates cost ~250 ms per query;
 ``max_candidates=2`` fits the 100 ms budget with netvlad (22 ms encode with 2 threads + 10 ms the
@@ -66,6 +72,7 @@ FEATURES = ("orb", "sift")
 MODELS = ("fundamental", "essential", "homography")
 ORDERS = ("retrieval", "inliers")
 SCORES = ("inliers", "retrieval", "ratio")
+CALIBRATE_BY = ("per_query", "pairs")
 _MIN_MATCHES = {"fundamental": 8, "essential": 5, "homography": 4}
 
 
@@ -76,6 +83,52 @@ class LocalFeatures:
 
     def __init__(self, points: np.ndarray, descriptors: np.ndarray, size: tuple[int, int]):
         self.points, self.descriptors, self.size = points, descriptors, size
+
+
+def check_min_inliers(value: Any) -> bool:
+    """``min_inliers`` is a count >= 0 or ``auto``; True for auto. A wrong value is a ConfigError naming it."""
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        return True
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ConfigError(f"filter.geometric.min_inliers must be a whole number >= 0 or 'auto' (calibrated on the "
+                          f"training split), got {value!r}")
+    return False
+
+
+def verifiable_slots(candidates: QueryCandidates, max_candidates: int) -> np.ndarray:
+    """The slots the filter verifies, in retrieval order: accepted, not padding, the first ``max_candidates``."""
+    slots = np.flatnonzero(np.asarray(candidates.accepted) & (np.asarray(candidates.ids) >= 0))
+    return slots[:max_candidates] if max_candidates else slots
+
+
+def arrange(c: GeometricConfig, min_inliers: int, candidates: QueryCandidates, slots: np.ndarray,
+            counts: np.ndarray, matches: np.ndarray) -> QueryCandidates:
+    """The filter's output from the verified ``slots`` (retrieval order) and their ``(counts, matches)``.
+
+    One function for the stream and for calibration (which verifies every slot once and replays the
+    decision at each threshold): with ``max_accepted``, the slots after the one where that many
+    passed are dropped as if never verified; the rest are ordered, scored and accepted per ``c``.
+    """
+    k = len(candidates.ids)
+    counts, matches = np.asarray(counts, np.int64), np.asarray(matches, np.int64)
+    passed = counts >= min_inliers
+    if c.max_accepted:
+        reached = np.flatnonzero(np.cumsum(passed) >= c.max_accepted)
+        if len(reached):
+            n = int(reached[0]) + 1
+            slots, counts, matches, passed = slots[:n], counts[:n], matches[:n], passed[:n]
+    new = new_scores(c.score, counts, matches, np.asarray(candidates.scores, np.float64)[slots])
+    if c.order == "inliers":
+        order = np.lexsort((slots, -counts))  # most inliers first, ties in retrieval order
+    else:
+        order = np.lexsort((slots, ~passed))  # accepted first, each group in retrieval order
+    ids = np.full(k, -1, np.int64)
+    scores = np.full(k, -np.inf, np.float32)
+    accepted = np.zeros(k, bool)
+    ids[: len(slots)] = np.asarray(candidates.ids)[slots[order]]
+    scores[: len(slots)] = new[order]
+    accepted[: len(slots)] = passed[order]
+    return QueryCandidates(ids, scores, accepted)
 
 
 def new_scores(kind: str, inliers: np.ndarray, matches: np.ndarray, retrieval: np.ndarray) -> np.ndarray:
@@ -104,18 +157,30 @@ class GeometricVerification(Filter):
                 "filter.geometric: ratio must be in (0, 1], threshold > 0 and confidence in (0, 1); got "
                 f"{config.ratio}, {config.threshold}, {config.confidence}"
             )
-        if (config.n_features < 8 or config.min_inliers < 0 or config.max_candidates < 0 or config.max_accepted < 0
+        if (config.n_features < 8 or config.max_candidates < 0 or config.max_accepted < 0
                 or config.cache_frames < 1):
-            raise ConfigError("filter.geometric: n_features >= 8, min_inliers >= 0, max_candidates >= 0, max_accepted >= 0, "
-                              f"cache_frames >= 1; got {config.n_features}, {config.min_inliers}, {config.max_candidates}, "
+            raise ConfigError("filter.geometric: n_features >= 8, max_candidates >= 0, max_accepted >= 0, "
+                              f"cache_frames >= 1; got {config.n_features}, {config.max_candidates}, "
                               f"{config.max_accepted}, {config.cache_frames}")
+        self.auto = check_min_inliers(config.min_inliers)
+        if config.calibrate_by not in CALIBRATE_BY:
+            raise ConfigError(f"filter.geometric.calibrate_by must be one of {', '.join(CALIBRATE_BY)}, "
+                              f"got '{config.calibrate_by}'")
+        if config.calibrate_queries < 0:
+            raise ConfigError(f"filter.geometric.calibrate_queries must be >= 0 (0: every training query), "
+                              f"got {config.calibrate_queries}")
         self.config = config
+        #: the threshold in use: the configured number, or (min_inliers=auto) the one calibrated at start
+        self.min_inliers: int | None = None if self.auto else int(config.min_inliers)
+        self.calibration: dict[str, Any] | None = None
         self._detector: Any = None
         self.start(None)
 
     # --- state --------------------------------------------------------------------------------
     def start(self, context: FilterContext | None) -> None:
         self.context = context
+        if self.auto and context is not None:
+            self._calibrate(context)
         self.cache: OrderedDict[int, LocalFeatures] = OrderedDict()
         self.n_detected = 0
         self.n_reused = 0
@@ -126,6 +191,21 @@ class GeometricVerification(Filter):
         self.cache.move_to_end(frame)
         while len(self.cache) > self.config.cache_frames:
             self.cache.popitem(last=False)
+
+    def _calibrate(self, context: FilterContext) -> None:
+        """``min_inliers=auto``: the threshold chosen on the run's training split (never the evaluated frames)."""
+        from lcdzoo_filters.calibration import calibrate_min_inliers
+
+        source = getattr(context, "calibration", None)
+        if source is None:
+            raise ConfigError(
+                "filter.geometric.min_inliers=auto calibrates the threshold on the run's training split, but this "
+                "filter was started without one (lcdzoo.filterchain.RunContext.calibration is None); give "
+                "filter.geometric.min_inliers a number, or run it through `python -m lcdzoo`"
+            )
+        if self.calibration is None or self.calibration.get("source_id") != id(source):
+            self.calibration = {**calibrate_min_inliers(self, source, context.metric), "source_id": id(source)}
+        self.min_inliers = int(self.calibration["min_inliers"])
 
     # --- features -----------------------------------------------------------------------------
     def _make_detector(self) -> Any:
@@ -239,34 +319,26 @@ class GeometricVerification(Filter):
 
     def filter(self, keyframe: Keyframe, candidates: QueryCandidates) -> QueryCandidates:
         c = self.config
-        k = len(candidates.ids)
+        threshold = self.threshold()
         query = self._of_keyframe(keyframe)
-        slots = np.flatnonzero(np.asarray(candidates.accepted) & (np.asarray(candidates.ids) >= 0))
-        if c.max_candidates:
-            slots = slots[: c.max_candidates]
+        slots = verifiable_slots(candidates, c.max_candidates)
         counts, matches = [], []
         for s in slots:  # in retrieval order; with max_accepted, stop once that many passed (ORB-SLAM stops at one)
             n_in, n_match = self.verify(query, self._of_frame(int(candidates.ids[s])))
             counts.append(n_in)
             matches.append(n_match)
-            if c.max_accepted and sum(n >= c.min_inliers for n in counts) >= c.max_accepted:
+            if c.max_accepted and sum(n >= threshold for n in counts) >= c.max_accepted:
                 break
-        slots = slots[: len(counts)]  # candidates not verified are dropped
-        counts_a, matches_a = np.array(counts, np.int64), np.array(matches, np.int64)
-        self.n_verified += len(slots)
-        passed = counts_a >= c.min_inliers
-        new = new_scores(c.score, counts_a, matches_a, np.asarray(candidates.scores, np.float64)[slots])
-        if c.order == "inliers":
-            order = np.lexsort((slots, -counts_a))  # most inliers first, ties in retrieval order
-        else:
-            order = np.lexsort((slots, ~passed))  # accepted first, each group in retrieval order
-        ids = np.full(k, -1, np.int64)
-        scores = np.full(k, -np.inf, np.float32)
-        accepted = np.zeros(k, bool)
-        ids[: len(slots)] = np.asarray(candidates.ids)[slots[order]]
-        scores[: len(slots)] = new[order]
-        accepted[: len(slots)] = passed[order]
-        return QueryCandidates(ids, scores, accepted)
+        self.n_verified += len(counts)
+        return arrange(c, threshold, candidates, slots[: len(counts)], np.array(counts, np.int64),
+                       np.array(matches, np.int64))
+
+    def threshold(self) -> int:
+        """The minimum inlier count in use (calibrated when ``min_inliers=auto``)."""
+        if self.min_inliers is None:
+            raise ConfigError("filter.geometric.min_inliers=auto: the filter was not started with a run context, "
+                              "so no threshold was calibrated")
+        return self.min_inliers
 
     def add(self, keyframe: Keyframe) -> None:
         if keyframe.frame not in self.cache:
@@ -276,7 +348,11 @@ class GeometricVerification(Filter):
 
     def info(self) -> dict[str, Any]:
         c = self.config
+        calibrated = {}
+        if self.auto:
+            calibrated = {"min_inliers_setting": "auto",
+                          "calibration": {k: v for k, v in (self.calibration or {}).items() if k != "source_id"}}
         return {"features": c.features, "n_features": c.n_features, "ratio": c.ratio, "model": c.model,
-                "estimator": "cv2.USAC_MAGSAC", "threshold_px": c.threshold, "min_inliers": c.min_inliers,
+                "estimator": "cv2.USAC_MAGSAC", "threshold_px": c.threshold, "min_inliers": self.min_inliers, **calibrated,
                 "max_candidates": c.max_candidates, "max_accepted": c.max_accepted, "order": c.order, "score": c.score, "frames_detected": self.n_detected,
                 "frames_reused_from_descriptor": self.n_reused, "candidates_verified": self.n_verified}
