@@ -29,13 +29,13 @@ import numpy as np
 from lcdzoo.api import Candidates
 from lcdzoo.config import compose
 from lcdzoo.experiment import eval_config
-from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext, run_on_candidates
+from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext, calibration_split, run_on_candidates
 from lcdzoo.metrics import evaluate
 from lcdzoo.registry import build_registry
 from lcdzoo.runner import ground_truth_of, select_keyframes
 
 #: Settings that decide a pair's (inliers, matches); configurations equal in these share the memo.
-GEOMETRY = ("features", "n_features", "min_side", "ratio", "model", "threshold", "confidence", "max_iters", "focal", "seed")
+GEOMETRY = ("features", "n_features", "min_side", "ratio", "mutual", "model", "threshold", "confidence", "max_iters", "focal", "seed")
 
 
 def read_candidates(run: str) -> Candidates:
@@ -152,7 +152,7 @@ def main() -> None:
         dspec = registry.get("descriptor", cfg.descriptor.name)
         descriptor = dspec.create(cfg.descriptor)
         print(f"  descriptor fitted on: {fit_descriptor(descriptor, dspec.name, sequence, ev)}", flush=True)
-        source = CalibrationSource(sequence.training_split, descriptor, dspec, ev)
+        source = CalibrationSource(lambda: calibration_split(sequence), descriptor, dspec, ev)
     for text in a.configs:
         node = {"name": "geometric", **parse(text)}
         chain = FilterChain.from_config({"geometric": node}, registry)

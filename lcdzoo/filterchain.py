@@ -19,11 +19,21 @@ from lcdzoo.errors import ConfigError, PluginOutputError
 from lcdzoo.registry import PartSpec, Registry
 
 
+def calibration_split(sequence: Sequence) -> Sequence | None:
+    """The frames a filter calibrates on: the dataset's calibration split when it gives one
+    (``calibration_split()``: frames with revisits, e.g. the training town driven twice), else its
+    training split; never the evaluated frames. None when the dataset has neither."""
+    own = getattr(sequence, "calibration_split", None)
+    split = own() if callable(own) else None
+    return split if split is not None else sequence.training_split()
+
+
 @dataclass
 class CalibrationSource:
     """What a filter may calibrate an operating point on: never the evaluated ground truth, but the run's
-    training split (made on first call; None when the dataset has none), the run's fitted descriptor
-    and its spec, and the evaluation settings (the ground-truth rule: exclusion, max_dist, max_angle)."""
+    calibration frames (:func:`calibration_split`, made on first call; None when the dataset has none),
+    the run's fitted descriptor and its spec, and the evaluation settings (the ground-truth rule:
+    exclusion, max_dist, max_angle)."""
 
     training: Callable[[], Sequence | None]
     descriptor: Any

@@ -24,7 +24,7 @@ from lcdzoo import faults, groundtruth
 from lcdzoo.api import BOW, DENSE, Candidates, Keyframe, QueryCandidates, Sequence
 from lcdzoo.config import EvalConfig
 from lcdzoo.errors import DatasetError, LcdzooError, PluginOutputError
-from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext
+from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext, calibration_split
 from lcdzoo.groundtruth import GroundTruth
 from lcdzoo.registry import PartSpec
 
@@ -147,7 +147,7 @@ class Stream:
             self.filters.start(RunContext(
                 sequence=self.sequence, keyframes=np.asarray(keyframes, np.int64), k=self.k, exclusion=int(self.ev.exclusion),
                 vectors=str(self.dspec.vectors), metric=str(getattr(self.index, "metric", "ip")),
-                calibration=CalibrationSource(self.sequence.training_split, self.descriptor, self.dspec, self.ev),
+                calibration=CalibrationSource(lambda: calibration_split(self.sequence), self.descriptor, self.dspec, self.ev),
             ))
         return self._batch(keyframes, encoded) if self.ev.mode == "batch" else self._stream(keyframes, encoded)
 

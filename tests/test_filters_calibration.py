@@ -178,3 +178,29 @@ def test_auto_composes_from_the_command_line():
     filt = REGISTRY.get("filter", "geometric").create(cfg.filter.geometric)
     assert filt.auto and filt.min_inliers is None
     assert REGISTRY.get("filter", "geometric").create({"min_inliers": 30}).threshold() == 30
+
+
+def test_the_calibration_frames_are_the_datasets_calibration_split_else_its_training_split(tmp_path):
+    import cv2
+
+    from lcdzoo.filterchain import calibration_split
+
+    class Plain(Revisit):
+        def training_split(self):
+            return "the training split"
+
+    assert calibration_split(Plain()) == "the training split"
+    for side in ("a", "b"):
+        (tmp_path / side).mkdir()
+        for i in range(3):
+            cv2.imwrite(str(tmp_path / side / f"{i:03d}.png"), _scene(i))
+    node = {"name": "world", "preset": "tiny", "route": "tour", "traverses": ["day", "day"], "n_frames": 12,
+            "progress": False}
+    seq = REGISTRY.get("dataset", "traverses").create({"folders": [str(tmp_path / "a"), str(tmp_path / "b")],
+                                                      "calibration_dataset": node})
+    assert seq.training_split() is None
+    split = calibration_split(seq)
+    assert len(split) == 24 and split.poses is not None  # the tiny town's tour driven twice
+    gt = __import__("lcdzoo.runner", fromlist=["ground_truth_of"]).ground_truth_of(
+        split, np.arange(24), EvalConfig(exclusion=5, max_dist=3.0, max_angle=0.5))
+    assert gt.n_pairs > 0  # the second drive revisits the first

@@ -55,7 +55,8 @@ class _Frames:
         return f"frame {i}"
 
 
-@pytest.mark.parametrize("cfg", [{}, {"model": "homography"}, {"model": "essential"}, {"features": "sift", "n_features": 500}])
+@pytest.mark.parametrize("cfg", [{}, {"model": "homography"}, {"model": "essential"}, {"features": "sift", "n_features": 500},
+                                 {"mutual": True}])
 def test_a_warped_pair_is_accepted_and_an_unrelated_one_rejected(cfg):
     frames = _Frames()
     filt = REGISTRY.get("filter", "geometric").create({"min_inliers": 30, "score": "inliers", **cfg})

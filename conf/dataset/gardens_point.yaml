@@ -21,3 +21,16 @@ train_dataset:
   route: tour
   n_frames: 1000
   progress: false
+# Operating points calibrated on training data (filter.geometric.min_inliers=auto) need revisits, which
+# the one-pass tour above lacks: the same training town and tour driven twice by day (400 frames each),
+# two traverses as Gardens Point has, never its frames.
+calibration_dataset:
+  name: world
+  label: world_960x540_twice
+  seed: 1
+  width: 960
+  height: 540
+  route: tour
+  traverses: [day, day]
+  n_frames: 400
+  progress: false

@@ -95,6 +95,7 @@ class ImageFiles(Sequence):
         timestamps: np.ndarray | None = None,
         training: Sequence | Callable[[], Sequence | None] | None = None,
         info: dict[str, Any] | None = None,
+        calibration: Callable[[], Sequence] | None = None,
     ):
         self.files = files
         self.name = name
@@ -102,6 +103,7 @@ class ImageFiles(Sequence):
         self._poses = poses
         self._timestamps = timestamps
         self._training = training
+        self._calibration: Sequence | Callable[[], Sequence] | None = calibration
         self._info = info or {}
 
     def __len__(self) -> int:
@@ -126,6 +128,13 @@ class ImageFiles(Sequence):
         if callable(self._training) and not isinstance(self._training, Sequence):
             self._training = self._training()
         return self._training  # type: ignore[return-value]
+
+    def calibration_split(self) -> Sequence | None:
+        """Frames with revisits that operating points are calibrated on (``dataset.calibration_dataset``, made on
+        first use), when the preset gives them; filters fall back to the training split otherwise."""
+        if callable(self._calibration) and not isinstance(self._calibration, Sequence):
+            self._calibration = self._calibration()
+        return self._calibration
 
     def info(self) -> dict[str, Any]:
         return {"n_frames": len(self), **self._info}

@@ -25,7 +25,7 @@ from lcdzoo.errors import DatasetError
 from lcdzoo.poses import read_poses, read_times
 from lcdzoo_datasets.images import ImageFiles, list_images
 from lcdzoo_datasets.loops import read_loop_matrix, read_loop_pairs
-from lcdzoo_datasets.training import training_split
+from lcdzoo_datasets.training import calibration_split, training_split
 
 
 @dataclass
@@ -63,6 +63,9 @@ class TraversesConfig(DatasetConfig):
     train_folders: list[str] = field(default_factory=list)
     train_stride: int = 1
     train_dataset: dict[str, Any] = field(default_factory=dict)  # {name: world, ...}: another dataset's frames
+    #: {name: world, ...}: frames with revisits (not evaluated) that filters calibrate operating points on
+    #: (filter.geometric.min_inliers=auto); {} = the training split
+    calibration_dataset: dict[str, Any] = field(default_factory=dict)
 
 
 def _check_count(n_images: int, n_other: int, what: str, path: Path | str, images: Path | str) -> None:
@@ -174,6 +177,7 @@ def traverses(config: TraversesConfig) -> ImageFiles:
         name=config.label or "traverses",
         grey=config.grey,
         training=training_split(list(config.train_folders), config.train_stride, config.grey, config.train_dataset),
+        calibration=calibration_split(config.calibration_dataset),
         info={
             "folders": [str(Path(f).expanduser()) for f in config.folders],
             "frames_per_traverse": n,

@@ -85,3 +85,12 @@ def training_split(folders: list[str], stride: int, grey: bool,
         values = dict(dataset)
         return lambda: from_dataset(values, stride)
     return training_from_folders(list(folders), stride, grey)
+
+
+def calibration_split(dataset: Mapping[str, Any] | None) -> Callable[[], Sequence] | None:
+    """``dataset.calibration_dataset``: another dataset (made when first asked for) whose frames hold revisits,
+    for filters that calibrate an operating point; None when not given (they use the training split)."""
+    if not dataset:
+        return None
+    values = dict(dataset)
+    return lambda: from_dataset(values)

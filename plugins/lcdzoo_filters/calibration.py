@@ -43,7 +43,7 @@ log = logging.getLogger("lcdzoo.filters.calibration")
 #: bump when the table's meaning changes (a cached table of an older version is not reused)
 TABLE_VERSION = 1
 #: settings of the geometric filter that decide a pair's (inliers, matches)
-GEOMETRY = ("features", "n_features", "min_side", "ratio", "model", "threshold", "confidence", "max_iters", "focal", "seed")
+GEOMETRY = ("features", "n_features", "min_side", "ratio", "mutual", "model", "threshold", "confidence", "max_iters", "focal", "seed")
 #: thresholds tried at most (distinct inlier counts, evenly thinned beyond this)
 MAX_THRESHOLDS = 400
 #: descriptor facts that do not change its vectors (the store's volatile keys, plus what it has seen so far)
@@ -163,7 +163,7 @@ def table_key(filt: Any, source: Any, training: Sequence, keyframes: np.ndarray,
                    "labels": content_key([training.frame_label(int(i)) for i in keyframes])}
     rule = {"exclusion": ev.exclusion, "max_dist": ev.max_dist, "max_angle": ev.max_angle,
             "keyframe_stride": ev.keyframe_stride, "max_frames": ev.max_frames, "k": max(int(v) for v in ev.top_k)}
-    geometry = {f: getattr(c, f) for f in GEOMETRY}
+    geometry = {f: getattr(c, f) for f in GEOMETRY if f != "mutual" or c.mutual}  # off: the key tables had before it
     return content_key("geometric-calibration", TABLE_VERSION, geometry, c.max_candidates, c.calibrate_queries,
                        descriptor, training_id, rule, metric, length=20)
 

@@ -34,6 +34,7 @@ class GeometricConfig(PartConfig):
     n_features: int = 2000  # keypoints detected per image (Gardens Point: 2000 separates true from false pairs, 1000 barely)
     min_side: int = 240  # images whose shorter side is smaller are enlarged first (ORB needs room for its patch)
     ratio: float = 0.8  # Lowe's ratio test: best match distance < ratio * second best
+    mutual: bool = False  # also require mutual nearest neighbours (cross-check) after the ratio test
     model: str = "fundamental"  # fundamental | essential (focal from `focal`) | homography
     threshold: float = 2.0  # pixels: MAGSAC's inlier threshold (in the enlarged image)
     confidence: float = 0.999

@@ -278,8 +278,12 @@ class GeometricVerification(Filter):
         if len(a.descriptors) < 2 or len(b.descriptors) < 2:
             return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
         norm = cv2.NORM_HAMMING if a.descriptors.dtype == np.uint8 else cv2.NORM_L2
-        pairs = cv2.BFMatcher(norm).knnMatch(a.descriptors, b.descriptors, k=2)
+        matcher = cv2.BFMatcher(norm)
+        pairs = matcher.knnMatch(a.descriptors, b.descriptors, k=2)
         good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.config.ratio * p[1].distance]
+        if good and self.config.mutual:  # keep a match only when a's point is also b's point's nearest neighbour
+            back = {m.queryIdx: m.trainIdx for m in matcher.match(b.descriptors, a.descriptors)}
+            good = [m for m in good if back.get(m.trainIdx) == m.queryIdx]
         if not good:
             return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
         qi = np.array([m.queryIdx for m in good])
