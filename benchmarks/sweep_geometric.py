@@ -29,7 +29,13 @@ import numpy as np
 from lcdzoo.api import Candidates
 from lcdzoo.config import compose
 from lcdzoo.experiment import eval_config
-from lcdzoo.filterchain import CalibrationSource, FilterChain, RunContext, calibration_split, run_on_candidates
+from lcdzoo.filterchain import (
+    CalibrationSource,
+    FilterChain,
+    RunContext,
+    calibration_split,
+    run_on_candidates,
+)
 from lcdzoo.metrics import evaluate
 from lcdzoo.registry import build_registry
 from lcdzoo.runner import ground_truth_of, select_keyframes

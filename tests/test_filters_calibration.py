@@ -204,3 +204,13 @@ def test_the_calibration_frames_are_the_datasets_calibration_split_else_its_trai
     gt = __import__("lcdzoo.runner", fromlist=["ground_truth_of"]).ground_truth_of(
         split, np.arange(24), EvalConfig(exclusion=5, max_dist=3.0, max_angle=0.5))
     assert gt.n_pairs > 0  # the second drive revisits the first
+
+
+def test_mutual_matching_keeps_a_subset_of_the_ratio_test_matches():
+    a = _scene(0)
+    frames = Revisit()
+    plain, mutual = _geometric(n_features=300), _geometric(n_features=300, mutual=True)
+    fa, fb = plain.detect(a), plain.detect(frames.images[4])
+    n_plain, n_mutual = plain.verify(fa, fb)[1], mutual.verify(fa, fb)[1]
+    assert 0 < n_mutual <= n_plain
+    assert mutual.verify(fa, fb)[0] >= 30  # the revisit still verifies
