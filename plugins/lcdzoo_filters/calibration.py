@@ -4,9 +4,11 @@ How many inliers make a loop depends on the camera, the resolution, the scenes a
 that proposes the candidates, so one fixed number does not fit every dataset; choosing it on the
 evaluated frames would be tuning on the test set. ``auto`` chooses it where descriptors are fitted:
 
-1. the training split (``dataset.train_folders`` / ``dataset.train_dataset``) with the run's
-   ground-truth rule (``eval.exclusion``, ``eval.max_dist``, ``eval.max_angle``: poses or pairs of the
-   *training* frames), keyframes chosen as the run chooses them;
+1. the calibration frames (:func:`lcdzoo.filterchain.calibration_split`: ``dataset.calibration_dataset``,
+   frames with revisits, else the training split ``dataset.train_folders`` / ``dataset.train_dataset``)
+   with the run's ground-truth rule (``eval.exclusion``, ``eval.max_dist``, ``eval.max_angle``: poses or
+   pairs of *those* frames), keyframes chosen as the run chooses them. A split without a revisit
+   (Gardens Point's one-pass fit tour) leaves ``per_query`` undefined: a warning says so;
 2. every training keyframe encoded with the run's fitted descriptor and searched causally and exactly
    (top-K among the frames before ``t - exclusion``, the index's metric): the candidates the run's
    retrieval would propose there (dense descriptors; a previous filter in a chain is not replayed);
@@ -20,7 +22,9 @@ evaluated frames would be tuning on the test set. ``auto`` chooses it where desc
    ``calibrate_by=pairs`` the smallest threshold above every false verified training pair.
 
 The chosen value, the data it came from and the training scores are in the filter's ``info()``
-(``calibration``), so the run record says how the operating point was set.
+(``calibration``), so the run record says how the operating point was set. When retrieval alone is
+already perfect on the calibration frames (netvlad on Gardens Point's: per-query 1.0 at every
+threshold up to ~300), nothing can be traded there and the smallest threshold, 0, is chosen.
 """
 
 from __future__ import annotations
