@@ -37,7 +37,10 @@ evaluated frames themselves, so the default stays 20.
 frames (:mod:`lcdzoo_filters.calibration`: the run's descriptor retrieves on the training frames, this
 filter verifies the candidates once, and the threshold with the best per-query max recall at 100 %
 precision at K=1 there is kept; ``calibrate_by=pairs``: the smallest above every false training pair).
-The value and the data it came from are in ``info()["calibration"]``; the table is cached.
+The value and the data it came from are in ``info()["calibration"]``; the table is cached. With
+netvlad fitted on the world training town (the current preset), Gardens Point K=1 per-query reads:
+alone 0.110, the default 20 0.150, 30 0.140, auto 0.160 (it picks 0: netvlad alone is already
+perfect on the calibration frames, so only the re-ranking by inliers remains).
 
 Cost: about 10 ms CPU to detect 2000 ORB features in a 960x540 frame (once per frame) and 23 ms CPU
 per verified candidate (matching and MAGSAC), so the default 10 candidates cost ~250 ms per query;
