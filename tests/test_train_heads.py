@@ -159,3 +159,17 @@ def test_bad_or_mismatched_head_files_are_named(tmp_path, monkeypatch):
         _train("train_gem", _gem(pooling="mac"), tmp_path / "mac.pt")
     with pytest.raises(ConfigError, match="pooling=vlad"):
         _train("train_dinov2", _dino(pooling="vlad"), tmp_path / "vlad.pt")
+
+
+def test_command_line_trains_a_dinov2_head_on_world_tiny(tmp_path, monkeypatch):
+    """``python -m lcdzoo.train descriptor=dinov2 ...`` end to end on the generated tiny world (~8 s)."""
+    from lcdzoo.train import main
+
+    monkeypatch.setenv("LCDZOO_CACHE", str(tmp_path / "cache"))
+    common = ["descriptor=dinov2", "descriptor.weights=random", "descriptor.long_side=56", "dataset=world_tiny",
+              "dataset.progress=false", "train.epochs=1", "train.max_frames=200", f"train.out={tmp_path / 'd.pt'}"]
+    assert main([*common, "descriptor.pooling=vlad"]) == 2  # nothing to train: one line, exit status 2
+    assert main([*common, "descriptor.pooling=gem"]) == 0
+    record = json.loads((tmp_path / "d.json").read_text())
+    assert record["backbone_weights"] == "random" and record["dataset"] == "world_tiny"
+    assert record["training"]["name"].startswith("world/") and len(record["loss_curve"]) == 2
