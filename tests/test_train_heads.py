@@ -119,6 +119,9 @@ def test_dinov2_head_on_random_weights_says_so_and_loads(tmp_path, monkeypatch):
     cls = _train("train_dinov2", _dino(pooling="cls"), tmp_path / "cls.pt", epochs=2)
     assert cls["p_init"] is None and cls["p_trained"] is None and cls["locations"] == 1
     assert DinoV2Descriptor(_dino(pooling="cls", head=str(tmp_path / "cls.pt"))).encode(images).shape == (3, 384)
+    tuned = _train("train_dinov2", _dino(head=str(tmp_path / "d.pt")), tmp_path / "tuned.pt", epochs=1)
+    assert tuned["projection"]["init"] == "descriptor.head"  # fine-tuning starts from the given head
+    assert tuned["loss_curve"][0] == pytest.approx(record["loss_curve"][-1], abs=1e-6)
     with pytest.raises(LcdzooError, match="trained on other backbone weights"):
         DinoV2Descriptor(_dino(seed=1, head=str(tmp_path / "d.pt")))  # other random weights
     with pytest.raises(LcdzooError, match="pooling 'gem'.*set descriptor.pooling=gem"):
