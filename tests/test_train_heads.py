@@ -119,6 +119,9 @@ def test_dinov2_head_on_random_weights_says_so_and_loads(tmp_path, monkeypatch):
     cls = _train("train_dinov2", _dino(pooling="cls"), tmp_path / "cls.pt", epochs=2)
     assert cls["p_init"] is None and cls["p_trained"] is None and cls["locations"] == 1
     assert DinoV2Descriptor(_dino(pooling="cls", head=str(tmp_path / "cls.pt"))).encode(images).shape == (3, 384)
+    tuned = _train("train_dinov2", _dino(head=str(tmp_path / "d.pt")), tmp_path / "tuned.pt", epochs=1)
+    assert tuned["projection"]["init"] == "descriptor.head"  # fine-tuning starts from the given head
+    assert tuned["loss_curve"][0] == pytest.approx(record["loss_curve"][-1], abs=1e-6)
     with pytest.raises(LcdzooError, match="trained on other backbone weights"):
         DinoV2Descriptor(_dino(seed=1, head=str(tmp_path / "d.pt")))  # other random weights
     with pytest.raises(LcdzooError, match="pooling 'gem'.*set descriptor.pooling=gem"):
@@ -159,3 +162,17 @@ def test_bad_or_mismatched_head_files_are_named(tmp_path, monkeypatch):
         _train("train_gem", _gem(pooling="mac"), tmp_path / "mac.pt")
     with pytest.raises(ConfigError, match="pooling=vlad"):
         _train("train_dinov2", _dino(pooling="vlad"), tmp_path / "vlad.pt")
+
+
+def test_command_line_trains_a_dinov2_head_on_world_tiny(tmp_path, monkeypatch):
+    """``python -m lcdzoo.train descriptor=dinov2 ...`` end to end on the generated tiny world (~8 s)."""
+    from lcdzoo.train import main
+
+    monkeypatch.setenv("LCDZOO_CACHE", str(tmp_path / "cache"))
+    common = ["descriptor=dinov2", "descriptor.weights=random", "descriptor.long_side=56", "dataset=world_tiny",
+              "dataset.progress=false", "train.epochs=1", "train.max_frames=200", f"train.out={tmp_path / 'd.pt'}"]
+    assert main([*common, "descriptor.pooling=vlad"]) == 2  # nothing to train: one line, exit status 2
+    assert main([*common, "descriptor.pooling=gem"]) == 0
+    record = json.loads((tmp_path / "d.json").read_text())
+    assert record["backbone_weights"] == "random" and record["dataset"] == "world_tiny"
+    assert record["training"]["name"].startswith("world/") and len(record["loss_curve"]) == 2
