@@ -45,8 +45,8 @@ from lcdzoo_netvlad.triplets import (
     curves_block,
     describe_all,
     fit,
+    mined_maps,
     save_checkpoint,
-    select_and_mine,
     training_block,
 )
 
@@ -128,11 +128,7 @@ def train(config: NetVLADConfig, training: Sequence, tc: Any, *, out: Path, prov
         raise ConfigError("lcdzoo.train trains netvlad on the efficientnet_lite0 backbone only; "
                           f"descriptor.backbone={config.backbone} is not supported")
     desc = NetVLADDescriptor(dataclasses.replace(config, device=str(device)))
-    timings = {"backbone_s": time.perf_counter() - started}
-    indices, mining = select_and_mine(training, tc)
-    t0 = time.perf_counter()
-    maps = feature_maps(desc, training, indices)
-    timings["features_s"] = time.perf_counter() - t0
+    indices, mining, maps, timings = mined_maps(desc, training, tc, feature_maps, started)
     t0 = time.perf_counter()
     torch.manual_seed(tc.seed)
     if desc.pool is not None:  # fine-tuning a trained checkpoint

@@ -67,6 +67,18 @@ def select_and_mine(training: Sequence, tc: Any) -> tuple[np.ndarray, PoseMining
     return indices, mine(poses, tc.max_dist, tc.max_angle, tc.exclusion, tc.negative_dist, where=training.name)
 
 
+def mined_maps(desc: Any, training: Sequence, tc: Any, feature_maps: Callable, started: float
+               ) -> tuple[np.ndarray, PoseMining, np.ndarray, dict[str, float]]:
+    """The training frames chosen and mined from poses, their frozen-backbone maps
+    (``feature_maps(desc, training, indices)``, cached), and the seconds since ``started`` and of the maps."""
+    timings = {"backbone_s": time.perf_counter() - started}
+    indices, mining = select_and_mine(training, tc)
+    t0 = time.perf_counter()
+    maps = feature_maps(desc, training, indices)
+    timings["features_s"] = time.perf_counter() - t0
+    return indices, mining, maps, timings
+
+
 def describe_all(layer: nn.Module, x: torch.Tensor, chunk: int = 256) -> torch.Tensor:
     """Unit descriptors of every training map in ``x`` (the head's input), without gradients."""
     with torch.no_grad():

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from lcdzoo_netvlad import fitting
 from lcdzoo_netvlad.descriptor import resolve_device
 from lcdzoo_netvlad.pca import fit_whitening, max_pca_dim
-from lcdzoo_netvlad.triplets import cached_maps, curves_block, fit, select_and_mine, training_block
+from lcdzoo_netvlad.triplets import cached_maps, curves_block, fit, mined_maps, training_block
 
 from lcdzoo.api import Sequence
 from lcdzoo.errors import ConfigError, DatasetError
@@ -110,11 +110,7 @@ def train_head(cls: type[PooledDescriptor], config: PooledConfig, training: Sequ
     device = resolve_device(tc.device)
     desc = cls(dataclasses.replace(config, device=str(device)))
     name = desc.cache_name
-    timings = {"backbone_s": time.perf_counter() - started}
-    indices, mining = select_and_mine(training, tc)
-    t0 = time.perf_counter()
-    maps = feature_maps(desc, training, indices)
-    timings["features_s"] = time.perf_counter() - t0
+    indices, mining, maps, timings = mined_maps(desc, training, tc, feature_maps, started)
     t0 = time.perf_counter()
     torch.manual_seed(tc.seed)
     x = torch.from_numpy(np.asarray(maps, np.float32)).to(device)  # (n, P, C)
