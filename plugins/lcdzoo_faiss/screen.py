@@ -205,9 +205,9 @@ class Bf16Store:
         qh[:, self.d] = -t_hat
         q = torch.from_numpy(queries)
         back = qh[:, : self.d].float()
-        q_norm = _norms_up_torch(q)
-        qh_norm = _norms_up_torch(back)
-        res_norm = _norms_up_torch(back.sub_(q))  # minus the residuals, exact in float32
+        q_norm = _norms_up(q)
+        qh_norm = _norms_up(back)
+        res_norm = _norms_up(back.sub_(q))  # minus the residuals, exact in float32
         t_abs = np.abs(t_hat.double().numpy())
         g = exact.gamma(self.d + 2)
         e = g * (qh_norm * self.max_hat + q_norm * max_norm + t_abs) + qh_norm * self.max_res + res_norm * max_norm
@@ -223,27 +223,17 @@ def _threshold_one(tau: float, e: float) -> np.float32:
     return np.nextafter(out, np.float32(-np.inf)) if float(out) > v else out
 
 
-def _norms_up(x: np.ndarray) -> np.ndarray:
-    """Upper bounds of row norms, from sums of squares in float32: a sum of d non-negative float32
-    terms is within gamma(d) of the true sum in any order (``s <= s~ / (1 - gamma(d))``); the
-    float64 steps after it add ~1e-16 each. Float64 copies of the queries cost more than the
-    bf16 product at d = 4096."""
-    d = x.shape[1]
-    squares = np.einsum("ij,ij->i", x, x).astype(np.float64)
-    return np.sqrt(squares / (1.0 - exact.gamma(d))) * (1.0 + 1e-12)
-
-
-def _norms_up_torch(x: Any) -> np.ndarray:
-    """:func:`_norms_up` of a float32 tensor's rows on torch's threads (the batch mode's queries:
-    three numpy passes cost 0.04 s of a 0.25 s batch at d = 4096). ``vector_norm`` sums the d
-    squares in float32 or wider, in some order (within ``gamma(d)`` of the true sum), and rounds the
-    square root once to float32 (relative ``u``): dividing by ``(1 - 2u) sqrt(1 - gamma(d))``
-    bounds the true norm from above."""
+def _norms_up(x: Any) -> np.ndarray:
+    """Upper bounds of the row norms of a float32 array or tensor, on torch's threads (three numpy
+    passes cost 0.04 s of a 0.25 s batch at d = 4096). ``vector_norm`` sums the d squares in float32
+    or wider, in some order (within ``gamma(d)`` of the true sum), and rounds the square root once to
+    float32 (relative ``u``): dividing by ``(1 - 2u) sqrt(1 - gamma(d))`` bounds the true norm from
+    above; the float64 steps after it add ~1e-16 each."""
     import torch
 
-    d = x.shape[1]
+    x = torch.as_tensor(x)
     norms = torch.linalg.vector_norm(x, dim=1).double().numpy()
-    return norms / ((1.0 - 2.0 * exact._U) * math.sqrt(1.0 - exact.gamma(d))) * (1.0 + 1e-12)
+    return norms / ((1.0 - 2.0 * exact._U) * math.sqrt(1.0 - exact.gamma(x.shape[1]))) * (1.0 + 1e-12)
 
 
 def _norm_up(x: np.ndarray) -> float:
@@ -264,17 +254,13 @@ def thresholds(tau: np.ndarray | float, e: np.ndarray | float, rho: float) -> np
 
 def to_keys(bits: np.ndarray) -> np.ndarray:
     """In place: bf16 bit patterns (int16) to keys whose integer order is the values' order
-    (negative values have their magnitude bits flipped). The map is its own inverse."""
-    np.bitwise_xor(bits, (bits >> 15) & np.int16(0x7FFF), out=bits)
-    return bits
-
-
-def _to_keys_torch(bits: np.ndarray) -> None:
-    """:func:`to_keys` in place on torch's threads (the same integer operations; numpy's run on one)."""
+    (negative values have their magnitude bits flipped), on torch's threads (a block's scores: numpy
+    runs on one). The map is its own inverse."""
     import torch
 
     t = torch.from_numpy(bits)
     t.bitwise_xor_(t.bitwise_right_shift(15).bitwise_and_(0x7FFF))
+    return bits
 
 
 def keys_to_float(keys: np.ndarray) -> np.ndarray:
@@ -366,10 +352,10 @@ def _torch_pool() -> Iterator[None]:
 def _row_products(rows: Any, m: int, qvec: Any) -> np.ndarray:
     """``rows[:m] @ qvec`` as float32: on the calling thread for a small prefix, from
     ``exact._SPLIT_SCAN`` elements on over torch's own threads (``faiss.omp_get_max_threads()`` of
-    them, the scan's budget, as ``exact.prefix_search_scan``). Measured at 2304 x 4112 on two cores
-    (``benchmarks/bench_retrieval.py`` notes): torch's pool 0.46 ms p50, halves on a Python pool
-    0.68 ms, one thread 0.83 ms; with two equal-priority busy processes on the cores, means of 1.9,
-    1.7 and 1.1 ms: the pool's edge under load is small, its cost when quiet is not."""
+    them, the scan's budget, as ``exact.prefix_search_scan``). Measured at 2304 x 4112 on two quiet
+    cores: torch's threads 0.46 ms p50, halves on a Python thread pool 0.68 ms, one thread 0.83 ms;
+    with two equal-priority busy processes on the cores, means of 1.9, 1.7 and 1.1 ms (a Python
+    pool gains little under load and costs 50 % when quiet)."""
     import faiss
     import torch
 
@@ -442,7 +428,7 @@ class BlockScreen:
                 for c in range(c0, c1, step):  # full pieces, then one of a multiple of 64 columns
                     e1 = min(c + step, c + -(-(c1 - c) // 64) * 64, limit)
                     torch.matmul(qh[r:r1], rows[c:e1].T, out=scores[r:r1, c:e1])
-        _to_keys_torch(buf[:, : int(bmax[-1])])
+        to_keys(buf[:, : int(bmax[-1])])
         for a, b, top in leaves:
             buf[a:b, top:] = MASKED
             first = int(bmax[a])
