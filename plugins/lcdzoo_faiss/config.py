@@ -23,7 +23,9 @@ class FlatConfig(PartConfig):
     bound and float32 re-scoring: the same exact results, see ``lcdzoo_faiss.screen``; ``metric=ip``
     only) or ``auto`` (bf16 where the CPU has AMX-BF16, detected at run time, else fp32); the path
     taken is ``info()["precision"]``. ``bf16_from``: with ``precision=auto``, stream prefixes of fewer
-    elements (``max_id * d``) are scanned in float32, which is faster there (the same results)."""
+    elements (``max_id * d``) are scanned in float32, which is faster there (the same results); its batch
+    searches screen in bf16 only from ``flat.BF16_BATCH_FROM_D`` dimensions (1024, the measured
+    crossover), the path taken being ``info()["batch_precision"]``."""
 
     metric: str = "ip"  # "ip" (inner product, cosine on normalised vectors) or "l2"
     kernel: str = "faiss"  # "faiss" or "blas"
