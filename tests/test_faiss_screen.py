@@ -128,6 +128,27 @@ def test_bf16_batch_on_random_prefixes_equals_the_fp32_stream():
             assert np.array_equal(s[r].view(np.int32), es[0].view(np.int32))
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_grid_tiles_cover_every_visible_pair_on_the_grid(seed):
+    """Every (row, column < bmax[row]) lies in a product piece, every piece starts on the grid and
+    ends on it (or at the limit), and each leaf's top reaches its rows' prefixes: nothing is left
+    unscored and what is scored past a prefix is masked."""
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 1100))
+    bmax = np.sort(rng.integers(1, 5000, m)) if seed % 2 else np.arange(m) + int(rng.integers(1, 3000))
+    limit = int(bmax[-1]) + int(rng.integers(0, 300))
+    pieces, leaves = screen.grid_tiles(bmax, limit, step=1024)
+    covered = np.zeros((m, limit), dtype=bool)
+    for a, b, c0, c1 in pieces:
+        assert c0 % screen._GRID == 0 and (c1 % screen._GRID == 0 or c1 == limit)
+        covered[a:b, c0:c1] = True
+    visible = np.arange(limit)[None, :] < bmax[:, None]
+    assert np.all(covered[visible])
+    assert [(a, b) for a, b, _ in leaves] == [(a, min(a + screen._GRID, m)) for a in range(0, m, screen._GRID)]
+    for a, b, top in leaves:
+        assert bmax[b - 1] <= top <= limit
+
+
 def test_precision_choice_is_recorded_and_checked(monkeypatch):
     assert FaissFlat(FlatConfig(precision="fp32")).info()["precision"] == "fp32"
     auto = FaissFlat(FlatConfig())

@@ -278,15 +278,39 @@ def float_to_keys_down(values: np.ndarray) -> np.ndarray:
     return to_keys(high.view(np.int16).copy())
 
 
-_PIECE_ROWS = 1024  # rows of the batch mode's product pieces at most: a staircase tile's rows (1024, 512, 256)
+_GRID = 256  # the batch mode's bf16 tiles start and end on multiples of this many columns
 
 
 def _piece_columns(d: int) -> int:
-    """Columns of the batch mode's product pieces: about 2^22 multiply-adds per row-piece column
+    """Columns of the batch mode's rectangle pieces: about 2^22 multiply-adds per row-piece column
     group (1024 columns at d = 4096, 4096 from d = 1024 down), so that torch's per-call cost stays
     small against the product. oneDNN's bf16 rate at d = 4112 by piece shape (rows x columns):
     256 x 512 1357, 512 x 1024 2027, 1024 x 1024 2223 GFLOP/s (2 threads, quiet host)."""
     return int(min(4096, max(512, 2 ** round(math.log2(max(1, (1 << 22) // d))))))
+
+
+def grid_tiles(bmax: np.ndarray, limit: int, step: int, strip: int = _GRID) -> tuple[list, list]:
+    """Product pieces ``(r0, r1, c0, c1)`` covering every ``(row, column < bmax[row])`` of a block
+    (rows sorted by ``bmax``), and the leaves ``(r0, r1, top)`` to mask, on a ``_GRID``-column grid.
+
+    Why not the float32 staircase (``exact._staircase``): oneDNN's bf16 rate depends on the shape far
+    more than on the work: a 1024 x 64 piece took 2.9 ms and 1024 x 1024 4.6 ms (d = 4112), and
+    pieces that start off a 64-column boundary run at 60 % of aligned ones. So the columns every row
+    sees (rounded down to the grid) are taken whole in ``rows x step`` pieces, and the rest in strips
+    of ``strip`` rows up to their last row's prefix rounded up to the grid: about 1.5 % more
+    multiply-adds than the triangle at N = 4541, d = 4096, and 0.052 s of products against 0.065 s.
+    Columns computed past a row's prefix are masked by its leaf."""
+    m = len(bmax)
+    shared = int(bmax[0]) // _GRID * _GRID
+    pieces = [(0, m, c, min(c + step, shared)) for c in range(0, shared, step)]
+    leaves = []
+    for a in range(0, m, strip):
+        b = min(a + strip, m)
+        top = min(-(-int(bmax[b - 1]) // _GRID) * _GRID, limit)
+        if top > shared:
+            pieces.append((a, b, shared, top))
+        leaves.append((a, b, max(top, int(bmax[b - 1]))))
+    return pieces, leaves
 
 
 def _round_rows(max_id: int, capacity: int) -> int:
@@ -415,20 +439,13 @@ class BlockScreen:
     def _products(self, buf: np.ndarray, qh: Any, bmax: np.ndarray) -> None:
         import torch
 
-        leaves: list[tuple[int, int, int]] = []
-        tiles: list[tuple[int, int, int, int]] = []
-        exact._staircase(0, buf.shape[0], 0, bmax, leaves, tiles)
         scores = torch.from_numpy(buf).view(torch.bfloat16)
         rows = self.store.rows
-        step = _piece_columns(self.store.d)
         limit = min(buf.shape[1], rows.shape[0])
-        for a, b, c0, c1 in tiles:  # in pieces of few shapes: oneDNN compiles a kernel per new shape
-            for r in range(a, b, _PIECE_ROWS):
-                r1 = min(r + _PIECE_ROWS, b)
-                for c in range(c0, c1, step):  # full pieces, then one of a multiple of 64 columns
-                    e1 = min(c + step, c + -(-(c1 - c) // 64) * 64, limit)
-                    torch.matmul(qh[r:r1], rows[c:e1].T, out=scores[r:r1, c:e1])
-        to_keys(buf[:, : int(bmax[-1])])
+        pieces, leaves = grid_tiles(bmax, limit, _piece_columns(self.store.d))
+        for a, b, c0, c1 in pieces:
+            torch.matmul(qh[a:b], rows[c0:c1].T, out=scores[a:b, c0:c1])
+        to_keys(buf[:, : max(top for _, _, top in leaves)])
         for a, b, top in leaves:
             buf[a:b, top:] = MASKED
             first = int(bmax[a])
