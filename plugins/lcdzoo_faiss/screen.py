@@ -30,7 +30,8 @@ The bound, for a query ``q`` and a database row ``x`` (inner product; float32 in
 
 So ``|v + t - r| <= E + rho |v|`` with
 ``E = 1.5 (gamma(d+2)(|q^| X^ + |q| X + |t|) + |q^| R + |r_q| X) + eta``
-per query (``X``, ``X^``, ``R``: the largest ``|x|``, ``|x^|``, ``|r_x|`` in the database), times
+per query (``X``, ``X^``, ``R``: the largest ``|x|``, ``|x^|``, ``|r_x|`` in the database; the batch
+mode takes ``|q| + |r_q|`` for ``|q^|``, an upper bound by the triangle inequality), times
 ``1 + 1e-3``: every term is a float64 norm of exact float32 values, whose relative error is ~1e-15.
 
 Certification: let ``tau`` be the K-th best ``v`` of a prefix. ``g(v) = v - rho |v|`` is increasing,
@@ -193,26 +194,38 @@ class Bf16Store:
         return int(self.rows.shape[0]) * self.width * 2
 
     def bound(self, queries: np.ndarray, shifts: np.ndarray, max_norm: float) -> tuple[Any, np.ndarray]:
-        """Shifted bf16 copies of ``queries`` (``(n, width)``) and each one's bound ``E`` (float64)."""
+        """Shifted bf16 copies of ``queries`` (``(n, width)``) and each one's bound ``E`` (float64).
+
+        In slabs of ``_BOUND_ROWS`` rows: a slab's float32 copy and residuals stay in cache, so the
+        queries are read from memory once instead of six times (0.020 -> 0.013 s at 4441 x 4096, same run)."""
         import torch
 
         queries = np.ascontiguousarray(queries, dtype=np.float32)
-        n = len(queries)
+        n, d = queries.shape
         qh = torch.empty((n, self.width), dtype=torch.bfloat16)
-        qh[:, self.d :] = 0.0
-        qh[:, : self.d] = torch.from_numpy(queries)  # rounds to nearest even
+        qh[:, d:] = 0.0
         t_hat = torch.from_numpy(np.asarray(shifts, dtype=np.float32)).to(torch.bfloat16)
-        qh[:, self.d] = -t_hat
+        qh[:, d] = -t_hat
         q = torch.from_numpy(queries)
-        back = qh[:, : self.d].float()
-        q_norm = _norms_up(q)
-        qh_norm = _norms_up(back)
-        res_norm = _norms_up(back.sub_(q))  # minus the residuals, exact in float32
+        norms = torch.empty((2, n), dtype=torch.float32)  # |q| and |q - q^| (float32, bounded below)
+        back = torch.empty((min(n, _BOUND_ROWS), d), dtype=torch.float32)
+        for a in range(0, n, _BOUND_ROWS):
+            b = min(a + _BOUND_ROWS, n)
+            hat, res = qh[a:b, :d], back[: b - a]
+            hat.copy_(q[a:b])  # rounds to nearest even
+            res.copy_(hat).sub_(q[a:b])  # minus the residuals: exact in float32
+            torch.linalg.vector_norm(q[a:b], dim=1, out=norms[0, a:b])
+            torch.linalg.vector_norm(res, dim=1, out=norms[1, a:b])
+        q_norm, res_norm = norms.double().numpy() * _norm_scale(d)
+        qh_norm = q_norm + res_norm  # |q^| <= |q| + |q - q^|: one norm fewer, ~3e-6 more in E
         t_abs = np.abs(t_hat.double().numpy())
-        g = exact.gamma(self.d + 2)
+        g = exact.gamma(d + 2)
         e = g * (qh_norm * self.max_hat + q_norm * max_norm + t_abs) + qh_norm * self.max_res + res_norm * max_norm
-        eta = 2.0 * (self.d + 1) * _TINY * (1.0 + qh_norm + self.max_hat + t_abs) + _TINY
+        eta = 2.0 * (d + 1) * _TINY * (1.0 + qh_norm + self.max_hat + t_abs) + _TINY
         return qh, _MARGIN * e + eta
+
+
+_BOUND_ROWS = 64  # rows per slab of Bf16Store.bound: 1 MiB of float32 at d = 4096, within a core's L2 (64: 13 ms, 256: 18 ms)
 
 
 def _threshold_one(tau: float, e: float) -> np.float32:
@@ -223,17 +236,21 @@ def _threshold_one(tau: float, e: float) -> np.float32:
     return np.nextafter(out, np.float32(-np.inf)) if float(out) > v else out
 
 
+def _norm_scale(d: int) -> float:
+    """Factor that turns torch's float32 norm of a d-vector into an upper bound of the true norm:
+    ``vector_norm`` sums the d squares in float32 or wider, in some order (within ``gamma(d)`` of the
+    true sum), and rounds the square root once to float32 (relative ``u``), so dividing by
+    ``(1 - 2u) sqrt(1 - gamma(d))`` bounds it from above; the float64 steps after it add ~1e-16 each."""
+    return 1.0 / ((1.0 - 2.0 * exact._U) * math.sqrt(1.0 - exact.gamma(d))) * (1.0 + 1e-12)
+
+
 def _norms_up(x: Any) -> np.ndarray:
     """Upper bounds of the row norms of a float32 array or tensor, on torch's threads (three numpy
-    passes cost 0.04 s of a 0.25 s batch at d = 4096). ``vector_norm`` sums the d squares in float32
-    or wider, in some order (within ``gamma(d)`` of the true sum), and rounds the square root once to
-    float32 (relative ``u``): dividing by ``(1 - 2u) sqrt(1 - gamma(d))`` bounds the true norm from
-    above; the float64 steps after it add ~1e-16 each."""
+    passes cost 0.04 s of a 0.25 s batch at d = 4096): :func:`_norm_scale`."""
     import torch
 
     x = torch.as_tensor(x)
-    norms = torch.linalg.vector_norm(x, dim=1).double().numpy()
-    return norms / ((1.0 - 2.0 * exact._U) * math.sqrt(1.0 - exact.gamma(x.shape[1]))) * (1.0 + 1e-12)
+    return torch.linalg.vector_norm(x, dim=1).double().numpy() * _norm_scale(x.shape[1])
 
 
 def _norm_up(x: np.ndarray) -> float:
