@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lcdzoo_faiss import exact
+from lcdzoo_faiss import exact, screen
 from lcdzoo_faiss.flat import FaissFlat, FlatConfig
 
 from lcdzoo.errors import PluginOutputError
@@ -145,7 +145,8 @@ def test_batch_rejects_mismatched_max_ids():
 def test_scan_split_over_threads_returns_the_same(monkeypatch, metric):
     x = hard_vectors(400, 40, seed=9)
     one_s, one_i = run_stream(x, 7, 10, metric=metric, precision="fp32")
-    monkeypatch.setattr(exact, "_SPLIT_SCAN", 64)  # every prefix is split (bf16: on torch's threads)
+    monkeypatch.setattr(exact, "_SPLIT_SCAN", 64)  # every prefix is split
+    monkeypatch.setattr(screen, "_SPLIT_MV", 64)  # bf16: every product on torch's threads
     with limit_threads(2):
         split_s, split_i = run_stream(x, 7, 10, metric=metric, precision="fp32")
         if metric == "ip":

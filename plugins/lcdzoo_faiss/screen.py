@@ -390,17 +390,25 @@ def _torch_pool() -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
+_SPLIT_MV = 1 << 20  # elements of a bf16 prefix from which the stream's product runs on torch's threads
+
+
 def _row_products(rows: Any, m: int, qvec: Any) -> np.ndarray:
-    """``rows[:m] @ qvec`` as float32: on the calling thread for a small prefix, from
-    ``exact._SPLIT_SCAN`` elements on over torch's own threads (``faiss.omp_get_max_threads()`` of
-    them, the scan's budget, as ``exact.prefix_search_scan``). Measured at 2304 x 4112 on two quiet
-    cores: torch's threads 0.46 ms p50, halves on a Python thread pool 0.68 ms, one thread 0.83 ms;
-    with two equal-priority busy processes on the cores, means of 1.9, 1.7 and 1.1 ms (a Python
-    pool gains little under load and costs 50 % when quiet)."""
+    """``rows[:m] @ qvec`` as float32: on the calling thread for a small prefix, from ``_SPLIT_MV``
+    elements on over torch's own threads (``faiss.omp_get_max_threads()`` of them, the scan's budget).
+
+    The float32 scan splits only from ``exact._SPLIT_SCAN`` (32 MiB), where one thread stops keeping
+    up with memory; torch's bf16 mv is compute-bound on one core (about 12 G multiply-adds/s), so two
+    threads pay far earlier. Quiet 2-core host, p50: 256 x 4112 217 us on one thread, 105 on two;
+    2048 x 4112 713 vs 443; 4096 x 272 131 vs 60; at 32 x 4112 torch does not split (37 us either
+    way). In the stream at N = 4541, d = 4096 this threshold instead of the scan's saved 0.33 s of 2.6.
+    Measured at 2304 x 4112: torch's threads 0.46 ms p50, halves on a Python thread pool 0.68 ms;
+    with two equal-priority busy processes on the cores, means of 1.9, 1.7 and 1.1 ms on one thread
+    (a loaded host favours one thread; a Python pool gains little under load and costs 50 % when quiet)."""
     import faiss
     import torch
 
-    threads = faiss.omp_get_max_threads() if m * rows.shape[1] >= exact._SPLIT_SCAN else 1
+    threads = faiss.omp_get_max_threads() if m * rows.shape[1] >= _SPLIT_MV else 1
     previous = torch.get_num_threads()
     if threads != previous:
         torch.set_num_threads(threads)
