@@ -64,6 +64,7 @@ class FaissFlat(Index):
         self.bf16_queries = 0  # stream queries screened in bf16 (the others took the float32 scan)
         self.batch_precision: str | None = None  # the path the last batch search took
         self._shift = 0.0  # the last stream query's screened K-th score: the next one's shift
+        self._hint: np.ndarray | None = None  # the last stream query's ids: a bound for the next one
         self._index: faiss.Index | None = None
         self._max_norm = 0.0
         self._norms2 = np.zeros(0, dtype=np.float32)  # squared norms (l2), capacity grows by doubling
@@ -158,8 +159,9 @@ class FaissFlat(Index):
             scores, ids = self._empty(n, k)
             for i in range(n):
                 s, j, rescored, self._shift = screen.prefix_search_bf16(
-                    low, db, queries[i], k, max_id, self._max_norm, self._shift
+                    low, db, queries[i], k, max_id, self._max_norm, self._shift, self._hint
                 )
+                self._hint = j[0]
                 scores[i], ids[i] = s[0], j[0]
                 self.rescored += rescored
                 self.screened += max_id

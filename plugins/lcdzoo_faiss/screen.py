@@ -342,12 +342,23 @@ MASKED = np.int16(-32768)  # below every key (-inf's key is -32641): masked entr
 
 
 def prefix_search_bf16(
-    store: Bf16Store, database: np.ndarray, query: np.ndarray, k: int, max_id: int, max_norm: float, shift: float
+    store: Bf16Store,
+    database: np.ndarray,
+    query: np.ndarray,
+    k: int,
+    max_id: int,
+    max_norm: float,
+    shift: float,
+    hint: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int, float]:
     """Exact top-``k`` of one query among ``database[:max_id]``: bf16 screen, float32 re-score.
 
-    ``shift``: the estimate ``t`` of the K-th score (module docstring). Returns the scores, the ids,
-    how many pairs were re-scored, and this query's screened K-th score (the next one's shift).
+    ``shift``: the estimate ``t`` of the K-th score (module docstring). ``hint``: ``k`` distinct ids
+    (an earlier query's result, the stream's last), or None. Their smallest screened value is a lower
+    bound of this query's K-th, so its threshold keeps a superset of the window, and the K-th itself
+    is then found among those few values instead of the whole prefix (a partition of ~2000 floats
+    cost 19 us of the ~150 us around each product at d = 4096). Returns the scores, the ids, how
+    many pairs were re-scored, and this query's screened K-th score (the next one's shift).
     """
     q = np.ascontiguousarray(query, dtype=np.float32).reshape(1, -1)
     qh, t_hat, e = store.bound_one(q[0], shift, max_norm)
@@ -355,6 +366,11 @@ def prefix_search_bf16(
     if max_id <= k:
         cand = np.arange(max_id, dtype=np.int64)
         tau = float(v.min()) if max_id else 0.0
+    elif hint is not None and hint.size == k and int(hint.min()) >= 0 and int(hint.max()) < max_id:
+        pre = np.flatnonzero(v >= _threshold_one(float(v[hint].min()), e))  # at least the k hinted ids
+        values = v[pre]
+        tau = float(np.partition(values, pre.size - k)[pre.size - k])  # every value >= tau is in pre
+        cand = pre[values >= _threshold_one(tau, e)]
     else:
         tau = float(np.partition(v, max_id - k)[max_id - k])
         cand = np.flatnonzero(v >= _threshold_one(tau, e))
