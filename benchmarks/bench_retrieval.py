@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lcdzoo.environment import cpu_flags
 from lcdzoo.registry import build_registry
 from lcdzoo.threads import limit_threads
 
@@ -449,7 +450,7 @@ def main() -> None:
 
     precisions = args.precisions or (["fp32", "bf16"] if screen.fast_bf16() else ["fp32"])
     records: list[dict] = []
-    machine = {"amx_bf16": "amx_bf16" in screen.cpu_flags(), "ONEDNN_MAX_CPU_ISA": os.environ.get("ONEDNN_MAX_CPU_ISA"),
+    machine = {"amx_bf16": "amx_bf16" in cpu_flags(), "ONEDNN_MAX_CPU_ISA": os.environ.get("ONEDNN_MAX_CPU_ISA"),
                "load": os.getloadavg()[0]}
     with limit_threads(args.threads) as threads:
         print(f"threads: {threads}; AMX-BF16: {machine['amx_bf16']}; load {machine['load']:.1f}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata as metadata
 import os
 import platform
@@ -11,6 +12,30 @@ from pathlib import Path
 from typing import Any
 
 PACKAGES = ("lcdzoo", "numpy", "scipy", "faiss-cpu", "torch", "torchvision", "timm", "opencv-python-headless", "hydra-core", "pluggy")
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags from ``/proc/cpuinfo`` (empty where there is none, e.g. macOS)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.partition(":")[2].split())
+    return frozenset()
+
+
+def onednn_allows_amx() -> bool:
+    """False where ``ONEDNN_MAX_CPU_ISA`` (or its old name ``DNNL_MAX_CPU_ISA``) caps oneDNN below AMX
+    (e.g. ``AVX512_CORE_BF16``): the CPU flag is still there, but torch's bf16 products then run
+    slower than float32 (measured: the faiss_flat stream 1.69x, its batch 2.37x)."""
+    for name in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+        value = os.environ.get(name, "").strip().upper()
+        if value and value not in ("ALL", "DEFAULT") and "AMX" not in value:
+            return False
+    return True
 
 
 def _cpu_model() -> str:

@@ -145,8 +145,28 @@ def test_grid_tiles_cover_every_visible_pair_on_the_grid(seed):
     visible = np.arange(limit)[None, :] < bmax[:, None]
     assert np.all(covered[visible])
     assert [(a, b) for a, b, _ in leaves] == [(a, min(a + screen._GRID, m)) for a in range(0, m, screen._GRID)]
-    for a, b, top in leaves:
+    for _, b, top in leaves:
         assert bmax[b - 1] <= top <= limit
+
+
+def test_auto_is_float32_where_onednn_is_capped_below_amx(monkeypatch):
+    """ONEDNN_MAX_CPU_ISA=AVX512_CORE_BF16 keeps the CPU flag but takes AMX away from torch's
+    products (bf16 then runs slower than float32): auto must not take bf16 there."""
+    from lcdzoo.environment import onednn_allows_amx
+
+    for value, allowed in (("AVX512_CORE_BF16", False), ("avx2", False), ("AVX512_CORE_AMX", True), ("ALL", True)):
+        monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", value)
+        assert onednn_allows_amx() is allowed, value
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA")
+    monkeypatch.setenv("DNNL_MAX_CPU_ISA", "AVX512_CORE")
+    assert not onednn_allows_amx()
+    screen.fast_bf16.cache_clear()
+    try:
+        assert not screen.fast_bf16()
+        assert FaissFlat(FlatConfig(precision="auto")).info()["precision"] == "fp32"
+    finally:
+        monkeypatch.delenv("DNNL_MAX_CPU_ISA")
+        screen.fast_bf16.cache_clear()
 
 
 def test_precision_choice_is_recorded_and_checked(monkeypatch):

@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from lcdzoo.environment import cpu_flags, onednn_allows_amx
 from lcdzoo.errors import ConfigError
 from lcdzoo_faiss import exact
 
@@ -68,18 +69,6 @@ _MARGIN = 1.0 + 1e-3  # over the bound: its terms are exact float32 values and f
 RHO = _U_BF16 / (1.0 - _U_BF16) * _MARGIN  # relative bound of the bf16 output rounding
 _TINY = 2.0**-126  # smallest normal float32: AMX flushes anything below to zero
 _PAD = 16  # extra bf16 columns per row: the shift's column of ones, then zeros
-
-
-def cpu_flags() -> set[str]:
-    """The CPU's feature flags from ``/proc/cpuinfo`` (empty where there is none: not Linux)."""
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
 
 
 @functools.cache
@@ -105,8 +94,9 @@ def accumulates_in_float32(d: int) -> bool:
 
 @functools.lru_cache(maxsize=1)
 def fast_bf16() -> bool:
-    """bf16 pays on this machine: AMX-BF16 in the CPU flags and torch's oneDNN available."""
-    if "amx_bf16" not in cpu_flags():
+    """bf16 pays on this machine: AMX-BF16 in the CPU flags, oneDNN not capped below AMX, and
+    torch's oneDNN available."""
+    if "amx_bf16" not in cpu_flags() or not onednn_allows_amx():
         return False
     try:
         import torch

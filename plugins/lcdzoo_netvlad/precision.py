@@ -12,30 +12,16 @@ returned in float32 either way.
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Iterator
-from pathlib import Path
 
 import torch
 
+from lcdzoo.environment import cpu_flags
 from lcdzoo.errors import ConfigError
 
 PRECISIONS = ("auto", "fp32", "bf16")
 #: CPU flags (``/proc/cpuinfo``) under which oneDNN runs bf16 matrix products natively
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
-
-
-@functools.lru_cache(maxsize=1)
-def cpu_flags() -> frozenset[str]:
-    """The CPU's feature flags from ``/proc/cpuinfo`` (empty where there is none, e.g. macOS)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text(errors="replace")
-    except OSError:
-        return frozenset()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            return frozenset(line.partition(":")[2].split())
-    return frozenset()
 
 
 def cpu_has_fast_bf16() -> bool:
