@@ -24,7 +24,7 @@ class FlatConfig(PartConfig):
     only) or ``auto`` (bf16 where the CPU has AMX-BF16, detected at run time, else fp32); the path
     taken is ``info()["precision"]``. ``bf16_from``: with ``precision=auto``, stream prefixes of fewer
     elements (``max_id * d``) are scanned in float32, which is faster there (the same results); its batch
-    searches screen in bf16 only from ``flat.BF16_BATCH_FROM_D`` dimensions (1024, the measured
+    searches screen in bf16 only from ``flat.BF16_BATCH_FROM_D`` dimensions (512, the measured
     crossover), the path taken being ``info()["batch_precision"]``."""
 
     metric: str = "ip"  # "ip" (inner product, cosine on normalised vectors) or "l2"

@@ -29,9 +29,9 @@ from lcdzoo_faiss.config import FlatConfig
 __all__ = ["FaissFlat", "FlatConfig"]
 
 #: ``precision=auto``: smallest dimension whose batch search screens in bf16. Measured on a 2-core
-#: Sapphire Rapids-class VM (N = 4541, K = 25, best of 5, ``benchmarks/bench_retrieval.py`` rows):
-#: bf16 / fp32 batch time 1.35 at d = 256, 1.00 at 512, 0.89 at 1024, 0.71 at 2048, 0.55 at 4096.
-BF16_BATCH_FROM_D = 1024
+#: Sapphire Rapids-class VM (N = 4541, K = 25, best of 5 in one run, the grid-tiled bf16 products):
+#: bf16 / fp32 batch time 1.02 at d = 256, 0.89 at 512, 0.71 at 1024, 0.63 at 2048, 0.51 at 4096.
+BF16_BATCH_FROM_D = 512
 
 
 def check_metric(metric: str) -> str:
