@@ -5,6 +5,9 @@ Part 1 (KITTI 00's length, N = 4541 frames, exclusion 100, K = 25, d = 4096 and 
   memory-bandwidth floor = bytes of the prefixes scanned / read bandwidth of a large array;
 - batch mode (``faiss_flat.search_causal``): total time, its ratio to the matrix-multiply floor =
   causal FLOPs (2 d sum(max_id)) / measured float32 GEMM rate, and to the paper's 2.870 s.
+Part 1b (``--stage-floors``): the stages an exact bf16-screened batch cannot skip (its products, the
+float32 re-scoring of its certified window, and of the top-K alone), each timed alone against the
+same-run GEMM floor: how far below the floor the batch could go without changing kernel or bound.
 Part 2 (scaling, synthetic clustered vectors, d = 128 by default): for every preset and N from 10^3
 to 10^6, time per query (one query at a time, max_id = N - 100), the index's memory, and recall@1
 and @25 against exact search on the same queries.
@@ -191,6 +194,77 @@ def part1(
                     + ", ".join(f"{name} {sec:.3f} s ({sec / r['floor_s']:.2f})" for name, sec in r["stages_s"].items())
                     + f"; float32 GEMM {rate / 1e9:.0f} GFLOP/s"
                 )
+    return lines, records
+
+
+def stage_floors(registry, n: int, dims: list[int], k: int, exclusion: int, repeats: int) -> tuple[list[str], list[dict]]:
+    """Part 1b (``--stage-floors``): the stages every exact bf16-screened batch must run, each alone.
+
+    The bf16 products of the causal triangle (the grid pieces ``search_causal`` computes), the
+    float32 re-scoring of the certified window with the fixed pair kernel, and of the final top-K
+    alone (the least any exact method re-scores), against the same-run float32 GEMM floor: their sum
+    is the least ratio a batch can reach without changing the kernel or the bound, before the bound,
+    the window search and the selection. Reads ``faiss_flat``'s internals (a diagnostic)."""
+    import torch
+    from lcdzoo_faiss import exact, screen
+
+    lines, records = [], []
+    for d in dims:
+        x = trajectory_vectors(n, d, seed=d)
+        max_ids = np.maximum(np.arange(n) - exclusion, 0)
+        q = np.flatnonzero(max_ids > 0)
+        queries, query_max = np.ascontiguousarray(x[q]), max_ids[q]
+        index = registry.get("index", "faiss_flat").create({"precision": "bf16"})
+        index.add(x)
+        windows: list[np.ndarray] = []
+        capture = exact._window_candidates
+
+        def recording(*args, windows=windows, capture=capture, **kwargs):
+            windows.append(capture(*args, **kwargs))
+            return windows[-1]
+
+        exact._window_candidates = recording
+        try:
+            _, top = index.search_causal(queries, k, query_max)
+        finally:
+            exact._window_candidates = capture
+        store = index._bf16()
+        # search_causal's blocks: consecutive runs of the queries (their max_ids are sorted already)
+        ends = np.cumsum([len(w) for w in windows])
+        blocks = [slice(int(e - len(w)), int(e)) for e, w in zip(ends, windows)]
+        pieces = []
+        for b in blocks:
+            bmax = query_max[b]
+            width = int(np.prod(exact._layout(int(bmax[-1]), k)))
+            buf = torch.empty((b.stop - b.start, width), dtype=torch.bfloat16)
+            qh, _ = store.bound(queries[b], np.zeros(b.stop - b.start), 1.0)
+            tiles, _ = screen.grid_tiles(bmax, min(width, store.rows.shape[0]), screen._piece_columns(d))
+            pieces.append((buf, qh, tiles))
+        best = {"gemm": np.inf, "products": np.inf, "window": np.inf, "top_k": np.inf}
+        for _ in range(max(repeats, 3)):  # the GEMM floor after these: BLAS's spinning threads slowed them
+            t0 = time.perf_counter()
+            for buf, qh, tiles in pieces:
+                for a, b1, c0, c1 in tiles:
+                    torch.matmul(qh[a:b1], store.rows[c0:c1].T, out=buf[a:b1, c0:c1])
+            best["products"] = min(best["products"], time.perf_counter() - t0)
+            for name, ids in (("window", windows), ("top_k", [top[b] for b in blocks])):
+                t0 = time.perf_counter()
+                for b, block_ids in zip(blocks, ids):
+                    exact.pair_scores(queries[b], x, block_ids, "ip")
+                best[name] = min(best[name], time.perf_counter() - t0)
+        for _ in range(3):
+            best["gemm"] = min(best["gemm"], 2.0 * d * float(query_max.sum()) / gemm_rate(d))
+        floor = best["gemm"]
+        pairs = {"window": int(sum((w >= 0).sum() for w in windows)), "top_k": int((top >= 0).sum())}
+        lines.append(
+            f"{d:>5} stages alone: float32 GEMM floor {floor:.3f} s; bf16 products {best['products']:.3f} s "
+            f"({best['products'] / floor:.2f}); re-score the window ({pairs['window']} pairs) {best['window']:.3f} s "
+            f"({best['window'] / floor:.2f}); the top-K only ({pairs['top_k']}) {best['top_k']:.3f} s "
+            f"({best['top_k'] / floor:.2f}); products + window {(best['products'] + best['window']) / floor:.2f}x"
+        )
+        records.append({"d": d, "mode": "stages", "precision": "bf16", "floor_s": floor,
+                        **{f"{name}_s": sec for name, sec in best.items() if name != "gemm"},
+                        "window_pairs": pairs["window"], "top_k_pairs": pairs["top_k"]})
     return lines, records
 
 
@@ -443,6 +517,8 @@ def main() -> None:
     ap.add_argument("--precisions", nargs="+", default=None,
                     help="part 1: faiss_flat precisions to compare (default: fp32, and bf16 where the CPU has AMX)")
     ap.add_argument("--no-blas", action="store_true", help="part 1: skip the kernel=blas stream (slow on a loaded host)")
+    ap.add_argument("--stage-floors", action="store_true",
+                    help="part 1b: the bf16 batch's necessary stages (products, re-scoring), each timed alone")
     ap.add_argument("--json", type=Path, default=None, help="write every row as a list of objects to this file")
     args = ap.parse_args()
     registry = build_registry()
@@ -461,6 +537,12 @@ def main() -> None:
             for line in lines:
                 print(line, flush=True)
             records += [{"part": 1, "threads": threads, **machine, **r} for r in rows]
+        if args.stage_floors:
+            print(f"\n== Part 1b: the bf16 batch's stages alone, N = {args.frames}, K = 25 ==")
+            lines, rows = stage_floors(registry, args.frames, args.dims, 25, 100, args.repeats)
+            for line in lines:
+                print(line, flush=True)
+            records += [{"part": "1b", "threads": threads, **machine, **r} for r in rows]
         if not args.skip_part2:
             print(f"\n== Part 2: scaling, d = {args.scaling_dim}, {args.queries} queries, K = 25, exact = faiss_flat ==")
             records += part2(registry, args.sizes, args.scaling_dim, 25, args.queries, args.train_size)
