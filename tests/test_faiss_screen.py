@@ -128,6 +128,26 @@ def test_bf16_batch_on_random_prefixes_equals_the_fp32_stream():
             assert np.array_equal(s[r].view(np.int32), es[0].view(np.int32))
 
 
+def test_bf16_batch_over_several_grid_rectangles_equals_the_fp32_stream():
+    """Prefixes of thousands of rows: blocks whose shared rectangle spans several 1024-column pieces
+    and strips that end past the prefix (masked), in shuffled query order, on near-ties."""
+    x = near_ties(2600, 24, seed=11)
+    rng = np.random.default_rng(12)
+    k = 25
+    fp32 = FaissFlat(FlatConfig(precision="fp32"))
+    low = FaissFlat(FlatConfig(precision="bf16"))
+    fp32.add(x)
+    low.add(x)
+    rows = rng.permutation(len(x))[:300]
+    max_ids = rng.integers(1200, len(x) + 1, len(rows))
+    s, i = low.search_causal(x[rows], k, max_ids)
+    assert low.info()["batch_precision"] == "bf16"
+    for r, (row, m) in enumerate(zip(rows, max_ids)):
+        es, ei = fp32.search(x[row : row + 1], k, int(m))
+        assert np.array_equal(i[r], ei[0]), r
+        assert np.array_equal(s[r].view(np.int32), es[0].view(np.int32))
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_grid_tiles_cover_every_visible_pair_on_the_grid(seed):
     """Every (row, column < bmax[row]) lies in a product piece, every piece starts on the grid and
