@@ -21,7 +21,8 @@ job would record in ``retrieval_recall_vs_exact``. ``--curve-variants 'preset:fi
 a preset built with other construction fields. The preset defaults are chosen from these curves.
 
 Part 1 reports the best of ``--repeats`` runs of each mode, and measures its floor as often, in
-turn, so that a noisy neighbour on the host slows neither side alone.
+turn, so that a noisy neighbour on the host slows neither side alone; each timing starts after a
+pause (:func:`settle`) in which the previous step's BLAS threads stop spinning.
 
 Run: ``.venv/bin/python benchmarks/bench_retrieval.py`` (about 10 minutes on 2 cores);
 ``--sizes 1000 10000`` or ``--skip-part2`` for a quick run. Threads: ``--threads`` (0 = all cores) sets BLAS, OpenMP
@@ -97,6 +98,17 @@ def gemm_rate(d: int) -> float:
     return 2.0 * 1024 * 4096 * d / best
 
 
+SETTLE_S = 0.25  # pause before each timed configuration (settle)
+
+
+def settle() -> None:
+    """Let other libraries' worker threads go quiet before a timing starts. numpy's OpenBLAS keeps its
+    workers busy-waiting for ~0.2 s after a product, on the cores the next configuration needs: the
+    bf16 batch at d = 4096 took 0.217 s right after the GEMM-floor measurement, 0.196 s after 0.03 s,
+    0.173 s after 0.1 s, 0.162 s after 0.2 s and 0.164 s after 0.4 s (best of 5 each, one process)."""
+    time.sleep(SETTLE_S)
+
+
 def stream_pass(index, x: np.ndarray, max_ids: np.ndarray, k: int) -> tuple[float, np.ndarray]:
     """One pass of the stream (search the past, then add); the seconds spent in ``search`` only."""
     t_total = 0.0
@@ -147,6 +159,7 @@ def part1(
                 index = registry.get("index", "faiss_flat").create(
                     {"kernel": kernel, "precision": precision, "bf16_from": 0}
                 )
+                settle()
                 t_total, ids[kernel, precision] = stream_pass(index, x, max_ids, k)
                 best[kernel, precision] = min(best[kernel, precision], t_total)
                 shares[kernel, precision] = index.info()["rescored_share"]
@@ -169,6 +182,7 @@ def part1(
             rate = max(rate, gemm_rate(d))
             for p in precisions:
                 timings: dict[str, float] = {}
+                settle()
                 t0 = time.perf_counter()
                 _, bids = indexes[p].search_causal(queries, k, query_max, timings=timings)
                 elapsed = time.perf_counter() - t0
@@ -241,7 +255,8 @@ def stage_floors(registry, n: int, dims: list[int], k: int, exclusion: int, repe
             tiles, _ = screen.grid_tiles(bmax, min(width, store.rows.shape[0]), screen._piece_columns(d))
             pieces.append((buf, qh, tiles))
         best = {"gemm": np.inf, "products": np.inf, "window": np.inf, "top_k": np.inf}
-        for _ in range(max(repeats, 3)):  # the GEMM floor after these: BLAS's spinning threads slowed them
+        for _ in range(max(repeats, 3)):
+            settle()
             t0 = time.perf_counter()
             for buf, qh, tiles in pieces:
                 for a, b1, c0, c1 in tiles:
