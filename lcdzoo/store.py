@@ -49,12 +49,12 @@ class Chunk:
     encode_ms: np.ndarray
 
 
-def _stable(obj: Any) -> Any:
-    """``obj`` without the volatile keys, recursively (for the store key)."""
+def stable(obj: Any, volatile: tuple[str, ...] = VOLATILE_INFO) -> Any:
+    """``obj`` without the ``volatile`` keys, recursively (for the store key and other content keys)."""
     if isinstance(obj, dict):
-        return {k: _stable(v) for k, v in obj.items() if k not in VOLATILE_INFO}
+        return {k: stable(v, volatile) for k, v in obj.items() if k not in volatile}
     if isinstance(obj, (list, tuple)):
-        return [_stable(v) for v in obj]
+        return [stable(v, volatile) for v in obj]
     return obj
 
 
@@ -62,8 +62,8 @@ def store_key(descriptor_config: Any, descriptor_info: dict[str, Any], provider:
               dataset_info: dict[str, Any], keyframes: np.ndarray) -> str:
     """What determines a run's vectors: the descriptor (config, fitted state as its info() reports it, the
     package and version that made it), the dataset (config and facts) and the keyframes."""
-    return content_key("descriptors-v1", descriptor_config, _stable(descriptor_info), provider, dataset_config,
-                       _stable(dataset_info), hashlib.sha256(np.asarray(keyframes, np.int64).tobytes()).hexdigest(),
+    return content_key("descriptors-v1", descriptor_config, stable(descriptor_info), provider, dataset_config,
+                       stable(dataset_info), hashlib.sha256(np.asarray(keyframes, np.int64).tobytes()).hexdigest(),
                        length=24)
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from lcdzoo.api import DENSE, Candidates, QueryCandidates, Sequence
 from lcdzoo.errors import ConfigError
 from lcdzoo.groundtruth import GroundTruth
+from lcdzoo.store import VOLATILE_INFO, stable
 
 log = logging.getLogger("lcdzoo.filters.calibration")
 
@@ -51,7 +52,7 @@ GEOMETRY = ("features", "n_features", "min_side", "ratio", "mutual", "model", "t
 #: thresholds tried at most (distinct inlier counts, evenly thinned beyond this)
 MAX_THRESHOLDS = 400
 #: descriptor facts that do not change its vectors (the store's volatile keys, plus what it has seen so far)
-_VOLATILE = ("cache", "threads", "device_name", "runtime", "compile", "channels_last", "featureless_frames", "input_sizes")
+_VOLATILE = VOLATILE_INFO + ("input_sizes",)
 
 
 @dataclass
@@ -145,14 +146,6 @@ def choose(config: Any, table: PairTable, gt: GroundTruth, by: str = "per_query"
 # --- building the table ------------------------------------------------------------------------
 
 
-def _stable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _stable(v) for k, v in obj.items() if k not in _VOLATILE}
-    if isinstance(obj, (list, tuple)):
-        return [_stable(v) for v in obj]
-    return obj
-
-
 def table_key(filt: Any, source: Any, training: Sequence, keyframes: np.ndarray, metric: str) -> str:
     """Everything that decides the table: geometry, the candidates (descriptor, fitted state, metric, K,
     exclusion), the training frames and the ground-truth rule."""
@@ -162,8 +155,8 @@ def table_key(filt: Any, source: Any, training: Sequence, keyframes: np.ndarray,
     dconf = getattr(d, "config", None)
     descriptor = {"name": source.dspec.name, "provider": source.dspec.provider, "version": source.dspec.provider_version,
                   "config": dataclasses.asdict(dconf) if dataclasses.is_dataclass(dconf) else repr(dconf),
-                  "info": _stable(d.info())}
-    training_id = {"name": training.name, "n": len(training), "info": _stable(training.info()),
+                  "info": stable(d.info(), _VOLATILE)}
+    training_id = {"name": training.name, "n": len(training), "info": stable(training.info(), _VOLATILE),
                    "labels": content_key([training.frame_label(int(i)) for i in keyframes])}
     rule = {"exclusion": ev.exclusion, "max_dist": ev.max_dist, "max_angle": ev.max_angle,
             "keyframe_stride": ev.keyframe_stride, "max_frames": ev.max_frames, "k": max(int(v) for v in ev.top_k)}
