@@ -321,12 +321,18 @@ def _block_scores(
         view *= 2.0
         view -= xnorm2[None, : view.shape[1]]
         view -= np.einsum("ij,ij->i", qb, qb)[:, None]
+    mask_leaves(buf, leaves, bmax, -np.inf)
+
+
+def mask_leaves(buf: np.ndarray, leaves: list[tuple[int, int, int]], bmax: np.ndarray, fill: Any) -> None:
+    """Write ``fill`` over every entry a row may not see: past each leaf's ``top``, and inside the
+    leaf's own columns from ``bmax[row]`` on (the causal mask)."""
     for a, b, top in leaves:
-        buf[a:b, top:] = -np.inf
+        buf[a:b, top:] = fill
         first = int(bmax[a])
-        if first < top:  # the causal mask inside the leaf's own columns
+        if first < top:
             hidden = np.arange(first, top)[None, :] >= bmax[a:b, None]
-            np.copyto(buf[a:b, first:top], -np.inf, where=hidden)
+            np.copyto(buf[a:b, first:top], fill, where=hidden)
 
 
 def _window_candidates(

@@ -235,8 +235,8 @@ def _norm_scale(d: int) -> float:
 
 
 def _norms_up(x: Any) -> np.ndarray:
-    """Upper bounds of the row norms of a float32 array or tensor, on torch's threads (three numpy
-    passes cost 0.04 s of a 0.25 s batch at d = 4096): :func:`_norm_scale`."""
+    """Upper bounds of the row norms of a float32 array or tensor, on torch's threads (the store's
+    maxima, at each add): :func:`_norm_scale`."""
     import torch
 
     x = torch.as_tensor(x)
@@ -477,9 +477,4 @@ class BlockScreen:
         for a, b, c0, c1 in pieces:
             torch.matmul(qh[a:b], rows[c0:c1].T, out=scores[a:b, c0:c1])
         to_keys(buf[:, : max(top for _, _, top in leaves)])
-        for a, b, top in leaves:
-            buf[a:b, top:] = MASKED
-            first = int(bmax[a])
-            if first < top:
-                hidden = np.arange(first, top)[None, :] >= bmax[a:b, None]
-                np.copyto(buf[a:b, first:top], MASKED, where=hidden)
+        exact.mask_leaves(buf, leaves, bmax, MASKED)
